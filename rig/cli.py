@@ -1,0 +1,52 @@
+"""`rig`: the command line. Each subcommand lives in rig/commands/<name>.py with `register(subparsers)`; its
+handler returns an exit code. Every expected failure (bad input, missing device, bad config) is printed as one
+line on stderr with exit status 2; Ctrl-C exits 130 after the handler has stopped the arm."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from rig.errors import UserError
+
+# Order is the order `rig --help` lists them.
+COMMAND_MODULES = [
+    "rig.commands.devices",
+    "rig.commands.config_cmd",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rig", description="Visuo-tactile grasp data collection and live slip "
+                                     "detection (xArm 7 + RealSense D455 + XELA uSkin).")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def expected_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions that are the user's to fix, printed as one line (imported lazily: the CLI starts fast)."""
+    from drivers.errors import DeviceError
+    from mock.catalog import CatalogError
+    from protocols.trial_files import TrialFormatError
+    from rig.config import ConfigError
+    return (UserError, DeviceError, ConfigError, CatalogError, TrialFormatError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except KeyboardInterrupt:
+        print("rig: interrupted", file=sys.stderr)
+        return 130
+    except expected_errors() as exc:
+        print(f"rig: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

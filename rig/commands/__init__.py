@@ -1,0 +1,1 @@
+"""One module per `rig` subcommand; each has `register(subparsers)` (see rig/cli.py)."""
