@@ -183,3 +183,18 @@ class TactileArray(Protocol):
 
     @property
     def nominal_rate_hz(self) -> float: ...
+
+
+@dataclass
+class RigDevices:
+    """The devices of one rig, as the application built them (real or simulated). Protocols receive this and
+    never learn which backend they run on, except through `backend` for the record."""
+
+    arm: ArmGripper
+    camera: ColorCamera
+    tactile: TactileArray
+    clock: Clock
+    backend: str = "hardware"          # "hardware" or "mock"
+
+    def describe(self) -> list[DeviceInfo]:
+        return [self.arm.describe(), self.camera.describe(), *self.tactile.describe()]

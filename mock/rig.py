@@ -1,0 +1,75 @@
+"""The simulated rig: one world, one simulated clock, and the three simulated devices speaking their SDKs'
+languages (an XArmAPI-like object, a RealSense software device inside pyrealsense2, XELA CAN frames on a
+python-can virtual bus). The application connects our real drivers to these exactly as it would to hardware.
+"""
+from __future__ import annotations
+
+import math
+import uuid
+
+import can
+
+from drivers.xela_layout import XelaLayout
+from mock.catalog import ObjectSpec
+from mock.sim_camera import make_sim_camera
+from mock.sim_xarm import SimXArmAPI
+from mock.sim_xela import SimXela
+from mock.simclock import SimClock
+from mock.world import Geometry, World
+
+
+class SimRig:
+    """Owns the simulated world and devices. `start()` runs the clock; `stop()` ends everything."""
+
+    def __init__(self, obj: ObjectSpec, *, speed: float = 1.0, seed: int = 0, f_max_n: float = 40.0,
+                 geometry: Geometry | None = None, camera_size: tuple[int, int] = (1280, 720),
+                 camera_fps: float = 30.0, layout: XelaLayout | None = None, tactile_rate_hz: float = 100.0,
+                 prefer_realsense: bool = True):
+        self.clock = SimClock(speed=speed)
+        self.world = World(obj, self.clock, geometry=geometry, f_max_n=f_max_n, seed=seed)
+        self.arm_api = SimXArmAPI(self.world, self.clock, port="127.0.0.1")
+        self.camera = make_sim_camera(self.world, self.clock, width=camera_size[0], height=camera_size[1],
+                                      fps=camera_fps, prefer_realsense=prefer_realsense)
+        self.can_channel = f"rig-sim-{uuid.uuid4().hex[:8]}"
+        self._can_tx = can.Bus(interface="virtual", channel=self.can_channel, preserve_timestamps=True)
+        self.layout = layout or XelaLayout("uSPa44", "le", [1, 2])
+        self.xela = SimXela(self.world, self.clock, self._can_tx, layout=self.layout, rate_hz=tactile_rate_hz,
+                            seed=seed)
+        self._started = False
+
+    @property
+    def speed_label(self) -> str:
+        return "max" if math.isinf(self.clock.speed) else f"{self.clock.speed:g}x"
+
+    def start(self) -> None:
+        if self._started:
+            return
+        self.world.start()
+        self.camera.start()
+        self.xela.start()
+        self.clock.start()
+        self._started = True
+
+    def stop(self) -> None:
+        if not self._started:
+            return
+        self._started = False
+        for part in (self.xela, self.camera):
+            try:
+                part.stop()
+            except Exception:
+                pass
+        self.clock.stop()
+        self._can_tx.shutdown()
+
+    def place_object(self) -> None:
+        self.world.place_object()
+
+    def truth(self) -> dict:
+        """The simulator's hidden truth for the current grasp, to be written beside the data as such."""
+        obj = self.world.obj
+        return {"note": "simulator truth: never used by labels or detectors",
+                "object": obj.to_dict(),
+                "analytic_critical_width_mm": obj.critical_opening_mm(),
+                "f_max_n": self.world.f_max_n,
+                "grasp": self.world.truth(series=True)}

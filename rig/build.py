@@ -1,0 +1,203 @@
+"""Build a rig from the config: the one place that knows both the real devices and the simulated ones.
+
+`build_rig(cfg, mock=False)` connects our drivers to the hardware the config names; `build_rig(cfg, mock=True,
+...)` starts the simulated rig and connects the SAME drivers to its simulated devices (the xArm driver gets the
+simulated XArmAPI object, the camera driver a pyrealsense2 context holding a software device, the XELA driver a
+python-can virtual bus). Everything above (protocols, the monitor) receives only `RigDevices`.
+"""
+from __future__ import annotations
+
+import math
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from drivers.clock import HOST_CLOCK
+from drivers.gripper_table import GripperTable
+from drivers.types import RigDevices
+from drivers.xela_layout import XelaLayout
+from rig.errors import UserError
+
+
+def gripper_table(cfg: dict) -> GripperTable:
+    g = cfg["gripper"]
+    return GripperTable(g["table_pos"], g["table_mm"])
+
+
+def xela_layout(cfg: dict) -> XelaLayout:
+    t = cfg["tactile"]
+    return XelaLayout(t["id_scheme"], t["byte_order"], list(t["controller_ids"]),
+                      id_table=list(t["id_table"]) or None, start_stop_frames=t["start_stop_frames"])
+
+
+def parse_sim_speed(value) -> float:
+    """`--sim-speed 4` -> 4.0; `max`/`inf` -> as fast as the consumers allow."""
+    if value is None:
+        return None
+    if isinstance(value, str) and value.lower() in ("max", "inf", "fastest"):
+        return math.inf
+    try:
+        speed = float(value)
+    except (TypeError, ValueError):
+        raise UserError(f"--sim-speed {value!r}: give a factor such as 1, 4 or max") from None
+    if not speed > 0:
+        raise UserError(f"--sim-speed {value!r}: the factor must be > 0 (or max)")
+    return speed
+
+
+@dataclass
+class BuiltRig:
+    """The devices plus what the application needs around them (object placement, simulator truth)."""
+
+    devices: RigDevices
+    cfg: dict
+    sim: object | None = None           # mock.rig.SimRig on the simulated rig
+    _stack: ExitStack = field(default_factory=ExitStack)
+
+    @property
+    def is_mock(self) -> bool:
+        return self.sim is not None
+
+    def set_object(self, spec) -> None:
+        """Simulated rig only: put a catalog object in the world."""
+        if self.sim is not None:
+            self.sim.world.set_object(spec)
+
+    def close(self) -> None:
+        self._stack.close()
+
+    def __enter__(self) -> "BuiltRig":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _arm_kwargs(cfg: dict) -> dict:
+    a, g, s = cfg["arm"], cfg["gripper"], cfg["safety"]
+    return dict(ip=a["ip"], report_type=a["report_type"], check_joint_limit=a["check_joint_limit"],
+                forbid_uds=a["forbid_uds"], baud_checkset=a["baud_checkset"],
+                connect_timeout_s=a["connect_timeout_s"], command_timeout_s=a["command_timeout_s"],
+                max_speed_mm_s=a["max_speed_mm_s"], max_acc_mm_s2=a["max_acc_mm_s2"],
+                workspace_min=tuple(s["workspace_min"]), workspace_max=tuple(s["workspace_max"]),
+                gripper_table=gripper_table(cfg), gripper_speed=g["speed"], gripper_timeout_s=g["timeout_s"],
+                max_opening_mm=g["max_opening_mm"])
+
+
+def _camera_kwargs(cfg: dict) -> dict:
+    c = cfg["camera"]
+    return dict(serial=c["serial"], width=c["width"], height=c["height"], fps=c["fps"], crop=tuple(c["crop"]),
+                out_size=(c["out_width"], c["out_height"]), queue_size=c["queue_size"],
+                exposure_us=c["exposure_us"], start_timeout_s=c["start_timeout_s"])
+
+
+def _tactile_kwargs(cfg: dict) -> dict:
+    t = cfg["tactile"]
+    return dict(layout=xela_layout(cfg), rate_hz=t["rate_hz"], stale_ms=t["stale_ms"])
+
+
+def build_rig(cfg: dict, mock: bool = False, object_spec=None, sim_speed: float | None = None,
+              start_streams: bool = True) -> BuiltRig:
+    """Connect to the rig's devices (or to the simulated rig) and start the streams."""
+    return _build_mock(cfg, object_spec, sim_speed, start_streams) if mock else _build_hardware(cfg, start_streams)
+
+
+def _build_hardware(cfg: dict, start_streams: bool) -> BuiltRig:
+    from drivers.realsense import RealSenseCamera
+    from drivers.xarm import open_xarm
+    from drivers.xela import XelaSensors
+
+    stack = ExitStack()
+    try:
+        camera = RealSenseCamera(clock=HOST_CLOCK, **_camera_kwargs(cfg))
+        t = cfg["tactile"]
+        tactile = XelaSensors(interface=t["interface"], channel=t["channel"], bitrate=t["bitrate"],
+                              tty_baudrate=t["tty_baudrate"], clock=HOST_CLOCK, **_tactile_kwargs(cfg))
+        arm = open_xarm(clock=HOST_CLOCK, **_arm_kwargs(cfg))
+        stack.callback(arm.close)
+        if start_streams:
+            camera.start()
+            stack.callback(camera.stop)
+            tactile.start()
+            stack.callback(tactile.stop)
+    except BaseException:
+        stack.close()
+        raise
+    devices = RigDevices(arm=arm, camera=camera, tactile=tactile, clock=HOST_CLOCK, backend="hardware")
+    return BuiltRig(devices=devices, cfg=cfg, _stack=stack)
+
+
+def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: bool) -> BuiltRig:
+    import can
+
+    from drivers.realsense import RealSenseCamera
+    from drivers.xarm import XArmDriver
+    from drivers.xela import XelaSensors
+    from mock.catalog import load_catalog
+    from mock.rig import SimRig
+    from mock.world import Geometry
+
+    s, p = cfg["sim"], cfg["protocol"]
+    if object_spec is None:
+        catalog = load_catalog(s["catalog"] or None)
+        object_spec = next(iter(catalog.values()))
+    speed = sim_speed if sim_speed is not None else s["speed"]
+    grasp = p["grasp_pose"]
+    geometry = Geometry(object_xy=(grasp[0], grasp[1]),
+                        tcp_z_at_table=grasp[2] - Geometry.pad_bottom_clearance_mm - Geometry.pad_height_mm / 2,
+                        home_pose=(grasp[0], grasp[1], grasp[2] + p["approach_height_mm"], *grasp[3:]))
+    cam = cfg["camera"]
+    stack = ExitStack()
+    try:
+        sim = SimRig(object_spec, speed=speed, seed=s["seed"], f_max_n=cfg["gripper"]["force_limit_n"],
+                     geometry=geometry, camera_size=(cam["width"], cam["height"]), camera_fps=cam["fps"],
+                     layout=xela_layout(cfg), tactile_rate_hz=cfg["tactile"]["rate_hz"])
+        sim.start()
+        stack.callback(sim.stop)
+        clock = sim.clock
+        arm = XArmDriver(api=sim.arm_api, clock=clock, **{**_arm_kwargs(cfg), "ip": "127.0.0.1"})
+        arm.connect()
+        stack.callback(arm.close)
+        camera = _sim_camera_driver(sim, cfg, clock)
+        rx = can.Bus(interface="virtual", channel=sim.can_channel)
+        tactile = XelaSensors(bus=rx, clock=clock, **_tactile_kwargs(cfg))
+        if start_streams:
+            camera.start()
+            stack.callback(camera.stop)
+            tactile.start()
+            stack.callback(tactile.stop)
+        else:
+            stack.callback(rx.shutdown)
+        # Simulated time waits for our drivers' reader threads rather than outrunning them.
+        clock.add_consumer("camera", lambda: None if camera.last_device_ms is None else camera.last_device_ms / 1e3)
+        clock.add_consumer("tactile", lambda: None if tactile.last_device_ms is None else tactile.last_device_ms / 1e3)
+    except BaseException:
+        stack.close()
+        raise
+    devices = RigDevices(arm=arm, camera=camera, tactile=tactile, clock=clock, backend="mock")
+    return BuiltRig(devices=devices, cfg=cfg, sim=sim, _stack=stack)
+
+
+def _sim_camera_driver(sim, cfg: dict, clock):
+    """The real RealSense driver over the software device; the direct simulated camera where pyrealsense2
+    cannot be installed (the simulated camera says so in its description)."""
+    context = getattr(sim.camera, "context", None)
+    if context is None:
+        return sim.camera
+    from drivers.realsense import RealSenseCamera
+    kwargs = _camera_kwargs(cfg)
+    kwargs["serial"] = ""
+    return RealSenseCamera(context=context, clock=clock, **kwargs)
+
+
+def data_dir_writable(path: Path) -> Path:
+    """Create DATA if needed and prove it is writable before any motion or recording starts."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as exc:
+        raise UserError(f"data folder {path} is not writable ({exc.strerror}); pass --data DIR") from None
+    return path

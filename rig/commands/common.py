@@ -1,0 +1,53 @@
+"""Arguments every rig command shares (--config, --data, --mock, --sim-speed, --objects, --object) and their
+resolution into a config, a data folder and an object."""
+from __future__ import annotations
+
+import argparse
+
+from rig.config import load_config
+from rig.errors import UserError
+
+
+def add_rig_args(p: argparse.ArgumentParser, data: bool = True, object_arg: bool = True) -> None:
+    p.add_argument("--config", default=None, help="rig config TOML (default: built-in defaults)")
+    if data:
+        p.add_argument("--data", default="data", help="data folder (default ./data)")
+    p.add_argument("--mock", action="store_true", help="run on the simulated rig")
+    p.add_argument("--sim-speed", default=None, metavar="FACTOR",
+                   help="simulated rig only: time factor (1 = real time, 4, ..., max)")
+    p.add_argument("--objects", default=None, metavar="CATALOG",
+                   help="simulated rig only: object catalog TOML (default mock/objects.toml)")
+    if object_arg:
+        p.add_argument("--object", default=None, metavar="NAME", help="object name")
+
+
+def load_cfg_from_args(args) -> dict:
+    cfg = load_config(args.config)
+    if getattr(args, "objects", None):
+        cfg["sim"]["catalog"] = args.objects
+    return cfg
+
+
+def sim_speed_from_args(args):
+    from rig.build import parse_sim_speed
+    return parse_sim_speed(args.sim_speed)
+
+
+def load_catalog_from_cfg(cfg: dict):
+    from mock.catalog import load_catalog
+    return load_catalog(cfg["sim"]["catalog"] or None)
+
+
+def resolve_object_spec(args, cfg: dict, required: bool = True):
+    """The catalog entry for --object on the simulated rig (None when not given and not required)."""
+    name = getattr(args, "object", None)
+    if name is None:
+        if required:
+            raise UserError("name the object with --object NAME")
+        return None
+    catalog = load_catalog_from_cfg(cfg)
+    if name not in catalog:
+        close = sorted(catalog)[:8]
+        raise UserError(f"unknown object '{name}' in the catalog {cfg['sim']['catalog'] or 'mock/objects.toml'} "
+                        f"(known: {', '.join(close)}{', ...' if len(catalog) > 8 else ''})")
+    return catalog[name]

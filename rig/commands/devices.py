@@ -1,0 +1,106 @@
+"""`rig devices [--mock]`: one line per device (model, serial or address, firmware, mode, measured rate) and a
+clear verdict for anything missing or misconfigured."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from drivers.errors import DeviceError
+from rig.commands.common import add_rig_args, load_cfg_from_args, resolve_object_spec, sim_speed_from_args
+from rig.rates import measure_rates
+
+
+def register(sub) -> None:
+    p = sub.add_parser("devices", help="list the rig's devices with their measured rates")
+    add_rig_args(p, data=False)
+    p.add_argument("--seconds", type=float, default=3.0, help="how long to measure the stream rates")
+    p.set_defaults(handler=run)
+
+
+def _line(info, rate=None) -> str:
+    parts = [f"{info.kind:8s}", info.model]
+    if info.serial:
+        parts.append(f"serial {info.serial}")
+    if info.address:
+        parts.append(f"at {info.address}")
+    if info.firmware:
+        parts.append(f"fw {info.firmware}")
+    if info.mode:
+        parts.append(info.mode)
+    if rate is not None:
+        parts.append(f"measured {rate.rate_hz:.2f} Hz ({rate.error_pct:+.2f} % of {rate.nominal_hz:g}, "
+                     f"{rate.samples} samples, {rate.dropped} dropped)")
+    return "  ".join(parts)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rig.build import build_rig
+
+    cfg = load_cfg_from_args(args)
+    if not args.mock:
+        return _run_hardware(cfg, args)
+    spec = resolve_object_spec(args, cfg, required=False)
+    with build_rig(cfg, mock=True, object_spec=spec, sim_speed=sim_speed_from_args(args)) as rig:
+        rates = measure_rates(rig.devices, args.seconds)
+        infos = rig.devices.describe()
+        print(f"simulated rig ({rig.sim.speed_label}, object {rig.sim.world.obj.name}):")
+        print(_line(infos[0]))
+        print(_line(infos[1], rates[0]))
+        for info, rate in zip(infos[2:], rates[1:]):
+            print(_line(info, rate))
+        verdict = _verdict(rates)
+    print(verdict or "verdict: all devices present, rates within limits")
+    return 1 if verdict else 0
+
+
+def _verdict(rates) -> str:
+    bad = []
+    for r in rates:
+        limit = 1.0 if r.name == "camera" else 5.0
+        if r.samples < 2 or abs(r.error_pct) > limit:
+            bad.append(f"{r.name} runs at {r.rate_hz:.2f} Hz, outside {limit:g} % of {r.nominal_hz:g} Hz")
+    return ("verdict: " + "; ".join(bad)) if bad else ""
+
+
+def _run_hardware(cfg: dict, args) -> int:
+    """Probe each device on its own so that one missing device does not hide the others."""
+    from drivers.clock import HOST_CLOCK
+    from drivers.realsense import list_cameras
+    from drivers.xarm import open_xarm
+    from drivers.xela import XelaSensors
+    from rig.build import _arm_kwargs, _tactile_kwargs
+
+    problems = 0
+    try:
+        arm = open_xarm(clock=HOST_CLOCK, **_arm_kwargs(cfg))
+        print(_line(arm.describe()))
+        arm.close()
+    except DeviceError as exc:
+        problems += 1
+        print(f"arm       MISSING: {exc}")
+    try:
+        cams = list_cameras()
+        if not cams:
+            raise DeviceError("no RealSense camera found: check the USB 3 cable, then `rs-enumerate-devices`")
+        for info in cams:
+            print(_line(info))
+    except DeviceError as exc:
+        problems += 1
+        print(f"camera    MISSING: {exc}")
+    t = cfg["tactile"]
+    try:
+        tac = XelaSensors(interface=t["interface"], channel=t["channel"], bitrate=t["bitrate"],
+                          tty_baudrate=t["tty_baudrate"], clock=HOST_CLOCK, **_tactile_kwargs(cfg))
+        tac.start()
+        try:
+            HOST_CLOCK.sleep(min(args.seconds, 2.0))
+            for info in tac.describe():
+                print(_line(info))
+        finally:
+            tac.stop()
+    except DeviceError as exc:
+        problems += 1
+        print(f"tactile   MISSING: {exc}")
+    print("verdict: all devices present" if not problems else f"verdict: {problems} device(s) missing",
+          file=sys.stdout)
+    return 1 if problems else 0
