@@ -2,12 +2,20 @@
 
 ```
 DATA/<object>/trial_000/            a completed trial (written as trial_000.partial/ first)
-    meta.json                       format_version, object, trial, backend, label, evidence, sync, ...
+    meta.json                       format_version, object, trial, backend, label, tactile, evidence, sync, ...
     frames.csv                      one row per 30 Hz frame (FRAME_COLUMNS)
     color/000000.jpg ...            640x480 RGB frames, one per row of frames.csv
+  array tactile data (our XELA sensors), meta "tactile": {"kind": "array", "sensors": 2, "shape": [4, 4, 3]}:
     tactile.npy                     uint16 (T, 2, 4, 4, 3) raw X/Y/Z counts per frame, sensor 0 = left finger
     tactile_raw.npz                 native-rate samples: t (N,), sensor (N,), seq (N,), xyz (N, 4, 4, 3)
+  or optical tactile frames (a GelSight), meta "tactile": {"kind": "optical", "size": [w, h], "source": ...}:
+    tactile_color/000000.jpg ...    one RGB tactile image per row of frames.csv
 ```
+
+`valid_frames` is `[first, last]`, both inclusive (`Trial.valid_indices()` gives the range).
+
+Versions: 1 had array tactile data only and no "tactile" key; 2 (written now) declares the tactile kind. A
+trial without a "tactile" key (any version) is read as array data.
 
 Crash safety: everything goes into `<name>.partial/`; `commit()` fsyncs every file and the folder, writes
 meta.json last, and renames the folder to its final name in one step. A folder without `.partial` is therefore
@@ -27,8 +35,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-FORMAT_VERSION = 1
-READABLE_VERSIONS = (1,)
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+TACTILE_KINDS = ("array", "optical")
+TACTILE_COLOR_DIR = "tactile_color"
 PARTIAL_SUFFIX = ".partial"
 FRAME_COLUMNS = ["frame", "t", "cam_seq", "cam_t_device_ms", "phase", "gripper_mm", "z_mm",
                  "tactile_age_ms_0", "tactile_age_ms_1"]
@@ -93,6 +103,35 @@ def encode_jpeg(image_rgb: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def jpeg_size(data: bytes) -> tuple[int, int]:
+    """(width, height) from a JPEG's frame header, without decoding the image; ValueError if not a JPEG."""
+    if data[:2] != b"\xff\xd8":
+        raise ValueError("not a JPEG (no SOI marker)")
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            raise ValueError(f"not a JPEG (bad marker at byte {i})")
+        marker = data[i + 1]
+        if marker == 0xFF:                      # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        if marker in (0xD9, 0xDA):              # end of image / start of scan: no frame header came first
+            break
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        # SOF0..SOF15 carry the size, except DHT (C4), JPG (C8) and DAC (CC).
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            if i + 9 > len(data):
+                break
+            height = int.from_bytes(data[i + 5:i + 7], "big")
+            width = int.from_bytes(data[i + 7:i + 9], "big")
+            return width, height
+        i += 2 + length
+    raise ValueError("not a JPEG (no frame header)")
+
+
 class TrialWriter:
     """Writes one trial into `<final>.partial/`, then `commit()` makes it appear under `final` atomically.
 
@@ -110,6 +149,8 @@ class TrialWriter:
             shutil.rmtree(self.partial_dir)
         (self.partial_dir / "color").mkdir(parents=True)
         self._written: list[Path] = []
+        self._tactile_shape: tuple[int, ...] | None = None     # set by write_tactile (array kind)
+        self._tactile_frame_size: tuple[int, int] | None = None  # set by add_tactile_frame (optical kind)
 
     # -- pieces ---------------------------------------------------------------------------------------------
     def add_frame(self, index: int, image_rgb: np.ndarray | None = None, jpeg: bytes | None = None) -> None:
@@ -131,8 +172,27 @@ class TrialWriter:
         tactile = np.asarray(tactile)
         if tactile.dtype != np.uint16 or tactile.ndim != 5 or tactile.shape[2:] != (4, 4, 3):
             raise ValueError(f"tactile must be uint16 (T, S, 4, 4, 3), got {tactile.dtype} {tactile.shape}")
+        if self._tactile_frame_size is not None:
+            raise ValueError("this trial already holds optical tactile frames; a trial holds one tactile kind")
         path = self.partial_dir / "tactile.npy"
         np.save(path, tactile)
+        self._tactile_shape = tuple(tactile.shape)
+        self._written.append(path)
+
+    def add_tactile_frame(self, index: int, image_rgb: np.ndarray | None = None, jpeg: bytes | None = None) -> None:
+        """One optical tactile image (a GelSight frame) for frame `index`; JPEG bytes are stored as given."""
+        if self._tactile_shape is not None:
+            raise ValueError("this trial already holds array tactile data; a trial holds one tactile kind")
+        data = jpeg if jpeg is not None else encode_jpeg(image_rgb)
+        size = jpeg_size(data)
+        if self._tactile_frame_size is None:
+            (self.partial_dir / TACTILE_COLOR_DIR).mkdir(exist_ok=True)
+            self._tactile_frame_size = size
+        elif size != self._tactile_frame_size:
+            raise ValueError(f"tactile frame {index} is {size[0]}x{size[1]}, earlier frames are "
+                             f"{self._tactile_frame_size[0]}x{self._tactile_frame_size[1]}")
+        path = self.partial_dir / TACTILE_COLOR_DIR / f"{index:06d}.jpg"
+        path.write_bytes(data)
         self._written.append(path)
 
     def write_tactile_raw(self, t: np.ndarray, sensor: np.ndarray, seq: np.ndarray, xyz: np.ndarray) -> None:
@@ -149,15 +209,42 @@ class TrialWriter:
         self._written.append(path)
 
     # -- end ------------------------------------------------------------------------------------------------
+    def _tactile_meta(self, declared: dict | None) -> dict | None:
+        """The meta "tactile" entry: what the caller declared, checked against what was written, or inferred."""
+        if self._tactile_frame_size is not None:
+            written = {"kind": "optical", "size": list(self._tactile_frame_size)}
+        elif self._tactile_shape is not None:
+            written = {"kind": "array", "sensors": int(self._tactile_shape[1]), "shape": [4, 4, 3]}
+        else:
+            written = None
+        if declared is None:
+            return written
+        kind = declared.get("kind") if isinstance(declared, dict) else None
+        if kind not in TACTILE_KINDS:
+            raise ValueError(f"meta tactile kind {kind!r} is not one of {', '.join(TACTILE_KINDS)}")
+        if written is not None and written["kind"] != kind:
+            raise ValueError(f"meta declares {kind} tactile data but the trial holds {written['kind']} data")
+        for key, value in (written or {}).items():
+            if key in declared and _plain(declared[key]) != value:
+                raise ValueError(f"meta declares tactile {key} {declared[key]!r} but the trial holds {value!r}")
+        return {**declared, **(written or {})}
+
     def commit(self, meta: dict) -> Path:
-        """Write meta.json last, fsync everything, rename `.partial` to the final name."""
+        """Write meta.json last, fsync everything, rename `.partial` to the final name (never over a trial)."""
+        tactile = self._tactile_meta(meta.get("tactile"))
         meta = {"format_version": FORMAT_VERSION, **meta}
+        if tactile is not None:
+            meta["tactile"] = tactile
         meta_path = self.partial_dir / "meta.json"
         meta_path.write_text(json.dumps(meta, indent=2, default=_json_default) + "\n")
         for path in self._written + [meta_path]:
             _fsync_file(path)
         fsync_dir(self.partial_dir / "color")
+        if self._tactile_frame_size is not None:
+            fsync_dir(self.partial_dir / TACTILE_COLOR_DIR)
         fsync_dir(self.partial_dir)
+        if self.final_dir.exists():     # appeared since __init__; rename would silently replace an empty folder
+            raise FileExistsError(f"{self.final_dir} already holds a completed trial; it is never overwritten")
         os.rename(self.partial_dir, self.final_dir)
         fsync_dir(self.final_dir.parent)
         return self.final_dir
@@ -169,6 +256,11 @@ class TrialWriter:
 
     def discard(self) -> None:
         shutil.rmtree(self.partial_dir, ignore_errors=True)
+
+
+def _plain(value):
+    """Tuples as lists, so a declared (640, 480) equals the written [640, 480]."""
+    return list(value) if isinstance(value, tuple) else value
 
 
 def _fmt(value):
@@ -210,6 +302,21 @@ class Trial:
         first, last = self.meta["valid_frames"]
         return int(first), int(last)
 
+    def valid_indices(self) -> range:
+        """The frame indices inside `valid_frames` (both ends inclusive)."""
+        first, last = self.valid_frames
+        return range(first, last + 1)
+
+    @property
+    def tactile_kind(self) -> str:
+        """"array" (tactile.npy, XELA taxels) or "optical" (tactile_color/ images); version 1 trials are arrays."""
+        return (self.meta.get("tactile") or {}).get("kind", "array")
+
+    @property
+    def tactile_info(self) -> dict:
+        """The meta "tactile" entry; for a trial that has none (version 1), the array description it implies."""
+        return dict(self.meta.get("tactile") or {"kind": "array", "shape": [4, 4, 3]})
+
     @cached_property
     def frames(self) -> list[dict]:
         path = self.path / "frames.csv"
@@ -249,8 +356,25 @@ class Trial:
             raise TrialFormatError(f"{path}: missing or unreadable frame")
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
+    def tactile_image_path(self, index: int) -> Path:
+        return self.path / TACTILE_COLOR_DIR / f"{index:06d}.jpg"
+
+    def tactile_image(self, index: int) -> np.ndarray:
+        """RGB uint8 (H, W, 3) optical tactile frame `index` (optical trials only)."""
+        if self.tactile_kind != "optical":
+            raise TrialFormatError(f"{self.path / 'meta.json'}: tactile kind is {self.tactile_kind!r}; "
+                                   "read its taxels with tactile(), not tactile_image()")
+        path = self.tactile_image_path(index)
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise TrialFormatError(f"{path}: missing or unreadable tactile frame")
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
     def tactile(self) -> np.ndarray:
-        """uint16 (T, S, 4, 4, 3) raw counts, one reading per frame."""
+        """uint16 (T, S, 4, 4, 3) raw counts, one reading per frame (array trials only)."""
+        if self.tactile_kind != "array":
+            raise TrialFormatError(f"{self.path / 'meta.json'}: tactile kind is {self.tactile_kind!r}; "
+                                   "read its frames with tactile_image(i), not tactile()")
         path = self.path / "tactile.npy"
         try:
             return np.load(path)
@@ -284,7 +408,20 @@ def read_trial(path: Path | str) -> Trial:
     for key in ("object", "trial", "label", "valid_frames"):
         if key not in meta:
             raise TrialFormatError(f"{meta_path}: missing key '{key}'")
+    _check_tactile_meta(meta_path, meta.get("tactile"))
     return Trial(path=path, meta=meta)
+
+
+def _check_tactile_meta(meta_path: Path, tactile) -> None:
+    if tactile is None:
+        return
+    kind = tactile.get("kind") if isinstance(tactile, dict) else None
+    if kind not in TACTILE_KINDS:
+        raise TrialFormatError(f"{meta_path}: tactile kind {kind!r} is not one of {', '.join(TACTILE_KINDS)}")
+    if kind == "optical":
+        size = tactile.get("size")
+        if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)):
+            raise TrialFormatError(f"{meta_path}: optical tactile 'size' must be [width, height], got {size!r}")
 
 
 def list_trials(data_dir: Path | str, objects: list[str] | None = None,
