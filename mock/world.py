@@ -35,15 +35,15 @@ class Geometry:
     """Where things are in the arm's base frame (mm)."""
 
     object_xy: tuple[float, float] = (400.0, 0.0)
-    tcp_z_at_table: float = 100.0       # TCP z when the pad bottoms touch the table
+    tcp_z_at_table: float = 112.0       # TCP z when the pad bottoms touch the table
     pad_height_mm: float = 24.0         # XELA uSkin 4x4 patch, along the gravity axis
     pad_bottom_clearance_mm: float = 3.0  # at the grasp height, pad bottom above the table
     capture_radius_mm: float = 15.0     # object counts as "between the fingers" within this xy distance
     home_pose: tuple[float, float, float, float, float, float] = (300.0, 0.0, 300.0, 180.0, 0.0, 0.0)
 
     def grasp_pose(self) -> tuple[float, float, float, float, float, float]:
-        """TCP pose that puts the pads around the object's lower part."""
-        z = self.tcp_z_at_table + self.pad_bottom_clearance_mm + self.pad_height_mm / 2
+        """TCP pose that puts the pads around the object's lower part, pad bottoms just above the table."""
+        z = self.tcp_z_at_table + self.pad_bottom_clearance_mm
         return (self.object_xy[0], self.object_xy[1], z, 180.0, 0.0, 0.0)
 
 

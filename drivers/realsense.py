@@ -1,0 +1,413 @@
+"""Intel RealSense D455 colour driver over pyrealsense2 (drivers.types.ColorCamera).
+
+Why it is built this way (REFERENCE.md section 2):
+
+* pyrealsense2 is imported lazily, so the rest of the rig (and the simulated camera's direct fallback) works
+  where the SDK has no wheel; a missing libusb is fixed by preloading libusb-package's copy.
+* `pipeline.start()` with no camera blocks for ~15 s, so `start()` enumerates devices first and raises
+  NoDevice within `start_timeout_s` (2 s by default) of wall time.
+* The pipeline keeps only the newest frameset; frames go through a buffered `rs.frame_queue(N,
+  keep_frames=True)` instead, and our reader thread drains it at once: it copies, crops and resizes each frame
+  (to 640x480 RGB by default), stamps it on the rig clock and appends it to a bounded buffer (drop-oldest,
+  counted in `stats.overflowed`). Frames the device sent but we never saw are counted in `stats.dropped` from
+  frame-number gaps and from timestamp gaps over 1.5 periods.
+* `context` lets the simulated rig inject its `rs.software_device`, so this same code runs in every test.
+"""
+from __future__ import annotations
+
+import ctypes
+import glob
+import os
+import threading
+import time
+from collections import deque
+
+import cv2
+import numpy as np
+
+from drivers.clock import HOST_CLOCK, MonotonicClock
+from drivers.errors import CameraError, NoDevice
+from drivers.types import Clock, ColorFrame, DeviceInfo, StreamStats
+
+COLOR_SENSOR_NAME = "RGB Camera"
+_rs = None
+
+
+def load_pyrealsense2():
+    """Import pyrealsense2 once; on a missing libusb, preload libusb-package's library and retry."""
+    global _rs
+    if _rs is not None:
+        return _rs
+    try:
+        import pyrealsense2 as rs
+    except ImportError as exc:
+        if "libusb" not in str(exc):
+            raise CameraError(f"pyrealsense2 is not importable ({exc}); install it with `pip install "
+                              "pyrealsense2` (wheels exist for x86_64 Linux and Windows only)") from None
+        _preload_libusb(exc)
+        try:
+            import pyrealsense2 as rs
+        except ImportError as exc2:
+            raise CameraError(f"pyrealsense2 still fails after preloading libusb ({exc2}); install "
+                              "libusb-1.0-0 (apt) or libusb-package (pip)") from None
+    _rs = rs
+    return rs
+
+
+def _preload_libusb(original: ImportError) -> None:
+    try:
+        import libusb_package
+    except ImportError:
+        raise CameraError(f"pyrealsense2 needs libusb ({original}); run `apt-get install -y libusb-1.0-0` or "
+                          "`pip install libusb-package`") from None
+    candidates = []
+    get_path = getattr(libusb_package, "get_library_path", None)
+    if get_path is not None:
+        path = get_path()
+        if path:
+            candidates.append(str(path))
+    candidates += glob.glob(os.path.join(os.path.dirname(libusb_package.__file__), "libusb-1.0*.so*"))
+    for path in candidates:
+        try:
+            ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+            return
+        except OSError:
+            continue
+    raise CameraError(f"pyrealsense2 needs libusb ({original}) and libusb-package holds no loadable "
+                      "libusb-1.0.so; run `apt-get install -y libusb-1.0-0`")
+
+
+def sdk_version() -> str:
+    rs = load_pyrealsense2()
+    return f"pyrealsense2 {getattr(rs, '__version__', '?')}"
+
+
+def _info(dev, field) -> str:
+    try:
+        return dev.get_info(field) if dev.supports(field) else ""
+    except RuntimeError:
+        return ""
+
+
+def list_cameras(context=None) -> list[DeviceInfo]:
+    """Every RealSense device the context sees (for `rig devices`); raises CameraError without the SDK."""
+    rs = load_pyrealsense2()
+    ctx = context if context is not None else rs.context()
+    out = []
+    for dev in ctx.query_devices():
+        sensors = [_info(s, rs.camera_info.name) for s in dev.query_sensors()]
+        out.append(DeviceInfo(
+            kind="camera", model=_info(dev, rs.camera_info.name), serial=_info(dev, rs.camera_info.serial_number),
+            firmware=_info(dev, rs.camera_info.firmware_version), address=_info(dev, rs.camera_info.physical_port),
+            sdk=sdk_version(), extra={"usb": _info(dev, rs.camera_info.usb_type_descriptor), "sensors": sensors,
+                                      "has_color": COLOR_SENSOR_NAME in sensors}))
+    return out
+
+
+# ------------------------------------------------------------------------------------------ frame helpers
+
+
+def crop_resize(image: np.ndarray, crop: tuple[int, int, int, int] | None,
+                out_size: tuple[int, int]) -> np.ndarray:
+    """Crop (x, y, w, h) of the native image, then resize to out_size (w, h) with INTER_AREA. Always
+    returns a new contiguous array (the SDK's buffer is recycled once the frame is released)."""
+    if crop is not None:
+        x, y, w, h = crop
+        image = image[y:y + h, x:x + w]
+    if (image.shape[1], image.shape[0]) == tuple(out_size):
+        return np.ascontiguousarray(image).copy()
+    return cv2.resize(image, tuple(out_size), interpolation=cv2.INTER_AREA)
+
+
+class FrameBuffer:
+    """Bounded buffer between a reader thread and `read()`: drop-oldest on overflow, reads bounded in rig time.
+
+    A read times out after `timeout_s` of rig-clock time. With a simulated clock, the wait is also bounded in
+    wall time: if the clock stops advancing for `stall_s`, the read fails instead of hanging.
+    """
+
+    def __init__(self, maxlen: int, clock: Clock, stats: StreamStats, stall_s: float = 5.0):
+        self._buf: deque = deque()
+        self._maxlen = max(1, int(maxlen))
+        self._cond = threading.Condition()
+        self._clock = clock
+        self._stats = stats
+        self._stall_s = stall_s
+        self._real_time = isinstance(clock, MonotonicClock)
+
+    def push(self, item) -> None:
+        with self._cond:
+            if len(self._buf) >= self._maxlen:
+                self._buf.popleft()
+                self._stats.overflowed += 1
+            self._buf.append(item)
+            self._cond.notify_all()
+
+    def clear(self) -> None:
+        with self._cond:
+            self._buf.clear()
+
+    def __len__(self) -> int:
+        return len(self._buf)
+
+    def pop(self, timeout_s: float, what: str):
+        """Oldest item; raises CameraError(`what` ...) when none arrives within `timeout_s`."""
+        deadline = self._clock.now() + max(0.0, timeout_s)
+        last_t, last_wall = self._clock.now(), time.monotonic()
+        with self._cond:
+            while not self._buf:
+                now = self._clock.now()
+                if now >= deadline:
+                    raise CameraError(f"{what}: no frame within {timeout_s:.2f} s (camera unplugged, stalled or "
+                                      "not streaming; check the cable and `rig devices`)")
+                if now != last_t:
+                    last_t, last_wall = now, time.monotonic()
+                elif time.monotonic() - last_wall > self._stall_s:
+                    raise CameraError(f"{what}: the rig clock stopped at {now:.3f} s while waiting for a frame")
+                self._cond.wait(min(deadline - now, 0.05) if self._real_time else 0.002)
+            return self._buf.popleft()
+
+
+class GapCounter:
+    """Counts lost frames from device frame numbers and timestamps (> 1.5 periods) and duplicates."""
+
+    def __init__(self, fps: float, stats: StreamStats):
+        self.period_ms = 1000.0 / fps
+        self.stats = stats
+        self.by_number = 0
+        self.by_time = 0
+        self._last_n: int | None = None
+        self._last_ts: float | None = None
+
+    def update(self, number: int, ts_ms: float) -> bool:
+        """Account for one frame; returns False for a duplicate (same number or timestamp as the last)."""
+        if self._last_n is not None and (number == self._last_n or ts_ms == self._last_ts):
+            self.stats.duplicates += 1
+            return False
+        lost_n = lost_t = 0
+        if self._last_n is not None and number > self._last_n:
+            lost_n = number - self._last_n - 1
+        if self._last_ts is not None:
+            dt = ts_ms - self._last_ts
+            if dt > 1.5 * self.period_ms:
+                lost_t = int(round(dt / self.period_ms)) - 1
+        self.by_number += lost_n
+        self.by_time += lost_t
+        # Frame numbers are device counters only when metadata is available; the larger count wins.
+        self.stats.dropped += max(lost_n, lost_t)
+        self._last_n, self._last_ts = number, ts_ms
+        return True
+
+
+# ------------------------------------------------------------------------------------------------ driver
+
+
+class RealSenseCamera:
+    """The D455 colour stream as drivers.types.ColorCamera."""
+
+    def __init__(self, serial: str = "", width: int = 1280, height: int = 720, fps: int = 30,
+                 crop: tuple[int, int, int, int] | None = (160, 0, 960, 720),
+                 out_size: tuple[int, int] = (640, 480), queue_size: int = 64, exposure_us: int = 0,
+                 start_timeout_s: float = 2.0, context=None, clock: Clock | None = None,
+                 buffer_frames: int = 256):
+        if crop is not None:
+            x, y, w, h = crop
+            if x < 0 or y < 0 or w <= 0 or h <= 0 or x + w > width or y + h > height:
+                raise CameraError(f"camera crop {tuple(crop)} does not fit in {width}x{height}; fix [camera] crop")
+        self.serial = serial
+        self.width, self.height, self.fps = int(width), int(height), int(fps)
+        self.crop = tuple(crop) if crop is not None else None
+        self.out_size = (int(out_size[0]), int(out_size[1]))
+        self.queue_size = int(queue_size)
+        self.exposure_us = int(exposure_us)
+        self.start_timeout_s = float(start_timeout_s)
+        self.clock = clock or HOST_CLOCK
+        self._context = context
+        self._stats = StreamStats()
+        self._gaps = GapCounter(self.fps, self._stats)
+        self._buffer = FrameBuffer(buffer_frames, self.clock, self._stats)
+        self._pipeline = None
+        self._queue = None
+        self._thread: threading.Thread | None = None
+        self._running = False
+        self._reader_error: str | None = None
+        self._device_info: dict = {}
+        self.timestamp_domain = "unknown"
+        self.last_device_ms: float | None = None
+        self._recent_ts: deque = deque(maxlen=61)
+
+    # ---------------------------------------------------------------------------------------- interface
+    @property
+    def stats(self) -> StreamStats:
+        return self._stats
+
+    @property
+    def nominal_fps(self) -> float:
+        return float(self.fps)
+
+    @property
+    def streaming(self) -> bool:
+        """True between start() and stop() while the reader thread runs."""
+        return self._running and self._thread is not None and self._thread.is_alive()
+
+    @property
+    def mode(self) -> str:
+        return f"{self.width}x{self.height} rgb8 @{self.fps} -> {self.out_size[0]}x{self.out_size[1]}"
+
+    def measured_fps(self) -> float | None:
+        """Frame rate over the last (up to) 60 frames, from device timestamps."""
+        ts = list(self._recent_ts)
+        if len(ts) < 2 or ts[-1] <= ts[0]:
+            return None
+        return (len(ts) - 1) * 1000.0 / (ts[-1] - ts[0])
+
+    def start(self) -> None:
+        if self._running:
+            return
+        rs = load_pyrealsense2()
+        ctx = self._context if self._context is not None else rs.context()
+        dev = self._find_device(rs, ctx)
+        sensor = next((s for s in dev.query_sensors() if _info(s, rs.camera_info.name) == COLOR_SENSOR_NAME), None)
+        if sensor is None:
+            raise NoDevice(f"camera {self._device_info['serial']} has no '{COLOR_SENSOR_NAME}' sensor; is it a "
+                           "D4xx with colour?")
+        self._apply_exposure(rs, sensor)
+        cfg = rs.config()
+        cfg.enable_device(self._device_info["serial"])
+        cfg.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
+        self._queue = rs.frame_queue(self.queue_size, keep_frames=True)
+        self._pipeline = rs.pipeline(ctx)
+        try:
+            self._pipeline.start(cfg, self._queue)
+        except RuntimeError as exc:
+            self._pipeline = None
+            modes = sorted({f"{p.as_video_stream_profile().width()}x{p.as_video_stream_profile().height()}"
+                            f"@{p.fps()}" for p in sensor.get_stream_profiles()
+                            if p.stream_type() == rs.stream.color and p.format() == rs.format.rgb8})
+            raise CameraError(f"camera {self._device_info['serial']} cannot stream {self.mode} ({exc}); "
+                              f"supported rgb8 modes: {', '.join(modes) or 'none'}") from None
+        self._buffer.clear()
+        self._reader_error = None
+        self._running = True
+        self._thread = threading.Thread(target=self._reader, args=(rs,), name="realsense-reader", daemon=True)
+        self._thread.start()
+
+    def read(self, timeout_s: float = 1.0) -> ColorFrame:
+        if not self._running and not len(self._buffer):
+            raise CameraError("camera is not started (call start() first)")
+        what = f"camera {self._device_info.get('serial', self.serial) or ''}".strip()
+        if self._reader_error:
+            what += f" (reader: {self._reader_error})"
+        return self._buffer.pop(timeout_s, what)
+
+    def stop(self) -> None:
+        self._running = False
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join(timeout=2.0)
+        pipeline, self._pipeline = self._pipeline, None
+        if pipeline is not None:
+            try:
+                pipeline.stop()
+            except RuntimeError:
+                pass
+        self._queue = None
+
+    def describe(self) -> DeviceInfo:
+        d = self._device_info
+        try:
+            sdk = sdk_version()
+        except CameraError:
+            sdk = "pyrealsense2 (not importable)"
+        return DeviceInfo(kind="camera", model=d.get("model", "Intel RealSense (not started)"),
+                          serial=d.get("serial", self.serial), firmware=d.get("firmware", ""),
+                          address=d.get("address", ""), mode=self.mode, sdk=sdk,
+                          extra={"crop": list(self.crop) if self.crop else None, "queue_size": self.queue_size,
+                                 "exposure_us": self.exposure_us, "timestamp_domain": self.timestamp_domain,
+                                 "dropped_by_number": self._gaps.by_number, "dropped_by_time": self._gaps.by_time,
+                                 "measured_fps": self.measured_fps(), **d.get("options", {})})
+
+    # ----------------------------------------------------------------------------------------- internals
+    def _find_device(self, rs, ctx):
+        """Poll the device list (never pipeline.start, which blocks ~15 s without a camera) and give up
+        within `start_timeout_s` of wall time (the last poll leaves a 0.25 s margin for the error path): USB
+        enumeration runs in real time whatever the rig clock does."""
+        wall_deadline = time.monotonic() + max(0.0, self.start_timeout_s - 0.25)
+        poll = 0.1
+        while True:
+            devices = list(ctx.query_devices())
+            found = [d for d in devices if not self.serial or _info(d, rs.camera_info.serial_number) == self.serial]
+            if found:
+                dev = found[0]
+                self._device_info = {"model": _info(dev, rs.camera_info.name),
+                                     "serial": _info(dev, rs.camera_info.serial_number),
+                                     "firmware": _info(dev, rs.camera_info.firmware_version),
+                                     "address": _info(dev, rs.camera_info.physical_port)}
+                return dev
+            if time.monotonic() + poll >= wall_deadline:
+                break
+            time.sleep(poll)
+        if self.serial and devices:
+            seen = ", ".join(_info(d, rs.camera_info.serial_number) for d in devices)
+            raise NoDevice(f"RealSense camera with serial {self.serial} not found (connected: {seen}); fix "
+                           "[camera] serial or leave it empty for the first camera")
+        raise NoDevice("no RealSense camera found; plug the D455 into a USB 3 port (or run with --mock)")
+
+    def _apply_exposure(self, rs, sensor) -> None:
+        """Auto exposure, or a fixed one; auto_exposure_priority off so the frame rate stays constant."""
+        applied = {}
+
+        def set_opt(option, value, required):
+            if sensor.supports(option):
+                sensor.set_option(option, float(value))
+                applied[str(option).split(".")[-1].lower().replace(" ", "_")] = float(value)
+            elif required:
+                raise CameraError(f"camera {self._device_info['serial']} has no {option} option; set "
+                                  "[camera] exposure_us = 0 (auto)")
+
+        try:
+            set_opt(rs.option.auto_exposure_priority, 0, False)
+            if self.exposure_us > 0:
+                set_opt(rs.option.enable_auto_exposure, 0, True)
+                units = min(max(round(self.exposure_us / 100.0), 1), 10000)     # 100 us units
+                set_opt(rs.option.exposure, units, True)
+            else:
+                set_opt(rs.option.enable_auto_exposure, 1, False)
+        except RuntimeError as exc:
+            raise CameraError(f"camera {self._device_info['serial']}: setting exposure failed ({exc})") from None
+        self._device_info["options"] = applied
+
+    def _reader(self, rs) -> None:
+        queue = self._queue
+        clock = self.clock
+        while self._running:
+            try:
+                ok, frame = queue.try_wait_for_frame(100)
+            except RuntimeError as exc:       # pipeline torn down under us
+                self._reader_error = str(exc)
+                break
+            if not ok:
+                continue
+            t_host = clock.now()
+            try:
+                color = frame.as_frameset().get_color_frame() if frame.is_frameset() else frame.as_video_frame()
+                if not color:
+                    continue
+                number = int(color.get_frame_number())
+                ts = float(color.get_timestamp())
+                self.timestamp_domain = str(color.get_frame_timestamp_domain()).split(".")[-1]
+                if not self._gaps.update(number, ts):
+                    self.last_device_ms = ts
+                    continue
+                image = crop_resize(np.asanyarray(color.get_data()), self.crop, self.out_size)
+            except RuntimeError as exc:
+                self._stats.errors += 1
+                self._reader_error = str(exc)
+                continue
+            finally:
+                color = frame = None
+            self._stats.received += 1
+            self._recent_ts.append(ts)
+            self._buffer.push(ColorFrame(t_host=t_host, t_device_ms=ts, seq=number, image=image,
+                                         timestamp_domain=self.timestamp_domain))
+            self.last_device_ms = ts

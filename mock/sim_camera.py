@@ -1,0 +1,315 @@
+"""The simulated D455: world frames rendered at 30 Hz on the simulated clock and injected into the real
+pyrealsense2 pipeline through an `rs.software_device`, so the real driver (drivers.realsense.RealSenseCamera)
+reads them exactly as it reads a camera.
+
+REFERENCE.md section 2's workarounds are applied here: the devices-changed callback is registered before
+`add_to` and the new-device list it receives is kept (otherwise the device vanishes); every frame is a new
+`rs.software_video_frame` (reusing one segfaults); option ranges are filled field by field (the constructor
+swaps step and default); the driver selects the sensor by its name "RGB Camera".
+
+Where pyrealsense2 cannot be imported (no wheels for ARM or macOS), `SimCameraDirect` serves the same
+rendered frames through the drivers.types.ColorCamera interface directly and says so in describe();
+`make_sim_camera` picks the backend.
+
+Fault injection (both backends): `drop_frames(n)` skips n frame numbers (a real gap the driver must count),
+`disconnect()` / `reconnect()` stop and resume the stream, `slow_frames(k)` delivers only every k-th frame
+with consecutive frame numbers (the device slowing down, as with auto-exposure priority in low light).
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.errors import CameraError
+from drivers.realsense import FrameBuffer, GapCounter, RealSenseCamera, crop_resize, load_pyrealsense2
+from drivers.types import ColorCamera, ColorFrame, DeviceInfo, StreamStats
+from mock.render import CAMERA, CameraModel, render_eye_in_hand
+from mock.simclock import SimClock
+from mock.world import World
+
+SIM_MODEL_NAME = "Intel RealSense D455"
+
+
+class _SimSource:
+    """What both backends share: the 30 Hz task, frame numbering, rendering and the fault state."""
+
+    def __init__(self, world: World, clock: SimClock, width: int, height: int, fps: int, serial: str,
+                 firmware: str, seed: int, model: CameraModel):
+        self.world, self.clock = world, clock
+        self.width, self.height, self.fps = int(width), int(height), int(fps)
+        self.serial, self.firmware = serial, firmware
+        self.model = model
+        self._rng = np.random.default_rng(seed)
+        self._lock = threading.Lock()
+        self._task = None
+        self._ticks = 0
+        self._frame_number = 0
+        self._drop_pending = 0
+        self._disconnected = False
+        self._every = 1
+        self.frames_sent = 0
+        self.frames_dropped = 0         # frame numbers skipped on purpose
+        self.first_sent_ms: float | None = None
+        self.last_sent_ms: float | None = None
+
+    # ------------------------------------------------------------------------------------- fault hooks
+    def drop_frames(self, n: int) -> None:
+        """Skip the next `n` frames: their frame numbers are used up, nothing is sent (a real gap)."""
+        with self._lock:
+            self._drop_pending += max(0, int(n))
+
+    def disconnect(self) -> None:
+        """Stop producing frames (cable pulled); the driver's reads then time out."""
+        self._disconnected = True
+
+    def reconnect(self) -> None:
+        self._disconnected = False
+
+    def slow_frames(self, every: int) -> None:
+        """Deliver only every `every`-th frame (fps / every) with consecutive frame numbers; 1 = normal."""
+        self._every = max(1, int(every))
+
+    @property
+    def achieved_fps(self) -> float | None:
+        """Rate of the frames sent so far, in simulated time."""
+        if self.frames_sent < 2 or self.last_sent_ms is None or self.first_sent_ms is None:
+            return None
+        span = self.last_sent_ms - self.first_sent_ms
+        return (self.frames_sent - 1) * 1000.0 / span if span > 0 else None
+
+    # ----------------------------------------------------------------------------------------- the task
+    def _start_task(self) -> None:
+        if self._task is None:
+            self._task = self.clock.every(1.0 / self.fps, self._tick, name=f"camera {self.serial}")
+
+    def _stop_task(self) -> None:
+        if self._task is not None:
+            self.clock.cancel(self._task)
+            self._task = None
+
+    def _streaming(self) -> bool:
+        return True
+
+    def _tick(self, t: float) -> None:
+        if self._disconnected or not self._streaming():
+            return
+        self._ticks += 1
+        if (self._ticks - 1) % self._every:
+            return
+        with self._lock:
+            self._frame_number += 1
+            if self._drop_pending > 0:
+                self._drop_pending -= 1
+                self.frames_dropped += 1
+                return
+        image = self.render(self.world.snapshot())
+        ts = t * 1000.0
+        self._emit(image, self._frame_number, ts)
+        self.frames_sent += 1
+        if self.first_sent_ms is None:
+            self.first_sent_ms = ts
+        self.last_sent_ms = ts
+
+    def render(self, snapshot) -> np.ndarray:
+        """The native (height, width, 3) RGB frame for a world snapshot (tests override it with patterns)."""
+        return render_eye_in_hand(snapshot, self.width, self.height, self._rng, self.model)
+
+    def _emit(self, image: np.ndarray, number: int, ts_ms: float) -> None:
+        raise NotImplementedError
+
+
+class SimD455(_SimSource):
+    """A software D455 inside a fresh rs.context; pass `.context` to RealSenseCamera."""
+
+    def __init__(self, world: World, clock: SimClock, width: int = 1280, height: int = 720, fps: int = 30,
+                 serial: str = "SIM-D455-0001", firmware: str = "5.16.0.1", seed: int = 0,
+                 model: CameraModel = CAMERA):
+        super().__init__(world, clock, width, height, fps, serial, firmware, seed, model)
+        rs = self._rs = load_pyrealsense2()
+        self.context = rs.context()
+        self._device = rs.software_device()
+        for field, value in ((rs.camera_info.name, SIM_MODEL_NAME), (rs.camera_info.serial_number, serial),
+                             (rs.camera_info.firmware_version, firmware), (rs.camera_info.product_line, "D400"),
+                             (rs.camera_info.physical_port, f"sim://{serial}"),
+                             (rs.camera_info.usb_type_descriptor, "3.2")):
+            self._device.register_info(field, value)
+        self._sensor = self._device.add_sensor("RGB Camera")
+        stream = rs.video_stream()
+        stream.type, stream.index, stream.uid = rs.stream.color, 0, 0
+        stream.width, stream.height, stream.fps = self.width, self.height, self.fps
+        stream.bpp, stream.fmt = 3, rs.format.rgb8
+        intr = rs.intrinsics()
+        f = model.focal_px(self.width)
+        intr.width, intr.height, intr.fx, intr.fy = self.width, self.height, f, f
+        intr.ppx, intr.ppy = self.width / 2.0, self.height / 2.0
+        intr.model = rs.distortion.none
+        stream.intrinsics = intr
+        self._profile = self._sensor.add_video_stream(stream).as_video_stream_profile()
+        for option, lo, hi, step, default in ((rs.option.exposure, 1, 10000, 1, 156),
+                                              (rs.option.enable_auto_exposure, 0, 1, 1, 1),
+                                              (rs.option.auto_exposure_priority, 0, 1, 1, 0),
+                                              (rs.option.white_balance, 2800, 6500, 10, 4600),
+                                              (rs.option.gain, 0, 128, 1, 64)):
+            rng = rs.option_range()
+            rng.min, rng.max, rng.step, rng.default = float(lo), float(hi), float(step), float(default)
+            self._sensor.add_option(option, rng)
+        self._added: list = []
+        self.context.set_devices_changed_callback(lambda info: self._added.append(info.get_new_devices()))
+        self._device.add_to(self.context)
+        self._timestamp_domain = rs.timestamp_domain.hardware_clock
+
+    def start(self) -> None:
+        """Power the device on: the 30 Hz task runs from now on and renders whenever the stream is open."""
+        self._start_task()
+
+    def stop(self) -> None:
+        self._stop_task()
+
+    def _streaming(self) -> bool:
+        return bool(self._sensor.get_active_streams())
+
+    def _emit(self, image: np.ndarray, number: int, ts_ms: float) -> None:
+        frame = self._rs.software_video_frame()          # a new one every time (reuse segfaults)
+        frame.pixels = image
+        frame.stride = self.width * 3
+        frame.bpp = 3
+        frame.timestamp = ts_ms
+        frame.domain = self._timestamp_domain
+        frame.frame_number = number
+        frame.profile = self._profile
+        self._sensor.on_video_frame(frame)
+
+    def attach_reader(self, camera: RealSenseCamera, name: str = "camera") -> None:
+        """Make simulated time wait for `camera`'s reader thread when it falls behind (a slow machine must
+        never lose frames). The probe reports how far the reader has read, shifted so that the clock never
+        leads it by more than the driver's frame queue holds (librealsense drops the oldest frame when that
+        queue is full). Idle (None) when the reader has caught up or is not streaming."""
+        fps = self.fps
+
+        def probe():
+            if not camera.streaming or self.last_sent_ms is None:
+                return None
+            seen = camera.last_device_ms
+            if seen is None or seen < self.first_sent_ms:
+                seen = self.first_sent_ms - 1000.0 / fps      # nothing read yet: just before the first frame
+            elif seen >= self.last_sent_ms:
+                return None
+            safe_lead_s = max(camera.queue_size - 2, 1) / fps
+            return seen / 1000.0 - max(0.0, self.clock.max_lead_s - safe_lead_s)
+        self.clock.add_consumer(name, probe)
+
+
+class SimCameraDirect(_SimSource):
+    """The simulated D455's frames through drivers.types.ColorCamera without pyrealsense2 (same render, crop,
+    resize, numbering and timestamps; no SDK in between)."""
+
+    def __init__(self, world: World, clock: SimClock, width: int = 1280, height: int = 720, fps: int = 30,
+                 serial: str = "SIM-D455-0001", firmware: str = "5.16.0.1", seed: int = 0,
+                 crop: tuple[int, int, int, int] | None = (160, 0, 960, 720),
+                 out_size: tuple[int, int] = (640, 480), buffer_frames: int = 256,
+                 model: CameraModel = CAMERA, reason: str = "pyrealsense2 not importable"):
+        super().__init__(world, clock, width, height, fps, serial, firmware, seed, model)
+        self.crop = tuple(crop) if crop is not None else None
+        self.out_size = (int(out_size[0]), int(out_size[1]))
+        self.reason = reason
+        self._stats = StreamStats()
+        self._gaps = GapCounter(self.fps, self._stats)
+        self._buffer = FrameBuffer(buffer_frames, clock, self._stats)
+        self._running = False
+        self.last_device_ms: float | None = None
+
+    @property
+    def stats(self) -> StreamStats:
+        return self._stats
+
+    @property
+    def nominal_fps(self) -> float:
+        return float(self.fps)
+
+    @property
+    def streaming(self) -> bool:
+        return self._running
+
+    def start(self) -> None:
+        self._buffer.clear()
+        self._running = True
+        self._start_task()
+
+    def stop(self) -> None:
+        self._running = False
+        self._stop_task()
+
+    def _streaming(self) -> bool:
+        return self._running
+
+    def read(self, timeout_s: float = 1.0) -> ColorFrame:
+        if not self._running:
+            raise CameraError("simulated camera is not started (call start() first)")
+        return self._buffer.pop(timeout_s, f"simulated camera {self.serial}")
+
+    def _emit(self, image: np.ndarray, number: int, ts_ms: float) -> None:
+        t_host = self.clock.now()
+        if not self._gaps.update(number, ts_ms):
+            return
+        out = crop_resize(image, self.crop, self.out_size)
+        self._stats.received += 1
+        self._buffer.push(ColorFrame(t_host=t_host, t_device_ms=ts_ms, seq=number, image=out,
+                                     timestamp_domain="hardware_clock"))
+        self.last_device_ms = ts_ms
+
+    def describe(self) -> DeviceInfo:
+        return DeviceInfo(kind="camera", model=f"{SIM_MODEL_NAME} (simulated)", serial=self.serial,
+                          firmware=self.firmware, address="sim://direct",
+                          mode=(f"{self.width}x{self.height} rgb8 @{self.fps} -> {self.out_size[0]}x{self.out_size[1]}"
+                                " (simulated, direct: no pyrealsense2)"),
+                          sdk="none", extra={"backend": "direct", "reason": self.reason,
+                                             "crop": list(self.crop) if self.crop else None,
+                                             "achieved_fps": self.achieved_fps})
+
+
+@dataclass
+class SimCamera:
+    """A simulated camera as the application uses it: `camera` (drivers.types.ColorCamera) and `device`
+    (the simulated D455 with its fault hooks; for the direct backend the same object)."""
+
+    camera: ColorCamera
+    device: _SimSource
+    backend: str                     # "realsense" (software device + real driver) or "direct"
+
+    def close(self) -> None:
+        self.camera.stop()
+        self.device.stop()
+        self.device.clock.remove_consumer(f"camera {self.device.serial}")
+
+
+def make_sim_camera(world: World, clock: SimClock, *, width: int = 1280, height: int = 720, fps: int = 30,
+                    crop: tuple[int, int, int, int] | None = (160, 0, 960, 720),
+                    out_size: tuple[int, int] = (640, 480), queue_size: int = 64,
+                    serial: str = "SIM-D455-0001", firmware: str = "5.16.0.1", seed: int = 0,
+                    exposure_us: int = 0, backend: str = "auto") -> SimCamera:
+    """The simulated D455 behind the real driver when pyrealsense2 imports (backend "realsense"), else the
+    direct camera (backend "direct"). `backend="auto"` picks; the others force one (a forced "realsense"
+    raises CameraError without the SDK)."""
+    if backend not in ("auto", "realsense", "direct"):
+        raise ValueError(f"camera backend must be auto, realsense or direct (got {backend!r})")
+    reason = ""
+    if backend in ("auto", "realsense"):
+        try:
+            load_pyrealsense2()
+        except CameraError as exc:
+            if backend == "realsense":
+                raise
+            reason = str(exc)
+        else:
+            device = SimD455(world, clock, width, height, fps, serial, firmware, seed)
+            device.start()
+            camera = RealSenseCamera(serial=serial, width=width, height=height, fps=fps, crop=crop,
+                                     out_size=out_size, queue_size=queue_size, exposure_us=exposure_us,
+                                     context=device.context, clock=clock)
+            device.attach_reader(camera, name=f"camera {serial}")
+            return SimCamera(camera=camera, device=device, backend="realsense")
+    direct = SimCameraDirect(world, clock, width, height, fps, serial, firmware, seed, crop=crop,
+                             out_size=out_size, reason=reason or "direct backend requested")
+    return SimCamera(camera=direct, device=direct, backend="direct")

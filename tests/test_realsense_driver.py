@@ -1,0 +1,191 @@
+"""drivers.realsense.RealSenseCamera over the simulated D455 (an rs.software_device inside the real
+pyrealsense2 pipeline): arrival, order, rate, crop, drop counting, and every failure path."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+rs = pytest.importorskip("pyrealsense2")
+
+from drivers.errors import CameraError, NoDevice          # noqa: E402
+from drivers.realsense import RealSenseCamera, list_cameras   # noqa: E402
+from mock.catalog import load_catalog                      # noqa: E402
+from mock.sim_camera import SimD455                        # noqa: E402
+from mock.simclock import SimClock                         # noqa: E402
+from mock.world import World                               # noqa: E402
+
+
+class PatternD455(SimD455):
+    """Native frames whose pixels encode their own coordinates: R = x // 5, G = y // 3, B = frame number."""
+
+    def render(self, snapshot):
+        y, x = np.mgrid[0:self.height, 0:self.width]
+        img = np.empty((self.height, self.width, 3), np.uint8)
+        img[..., 0] = x // 5
+        img[..., 1] = y // 3
+        img[..., 2] = (self._frame_number % 256)
+        return img
+
+
+@pytest.fixture
+def rig():
+    clock = SimClock(speed=float("inf"))
+    world = World(load_catalog()["can"], clock)
+    world.start()
+    clock.start()
+    world.place_object()
+    made = []
+
+    def make(device_cls=SimD455, **camera_kwargs):
+        device = device_cls(world, clock)
+        device.start()
+        camera = RealSenseCamera(serial=device.serial, context=device.context, clock=clock,
+                                 start_timeout_s=0.5, **camera_kwargs)
+        device.attach_reader(camera)
+        made.append((camera, device))
+        return camera, device
+
+    yield make
+    for camera, device in made:
+        camera.stop()
+        device.stop()
+    clock.stop()
+
+
+def _read(camera, n, timeout_s=1.0):
+    return [camera.read(timeout_s) for _ in range(n)]
+
+
+def test_frames_arrive_in_order_at_30_hz(rig):
+    camera, device = rig()
+    camera.start()
+    frames = _read(camera, 61)
+    seqs = [f.seq for f in frames]
+    assert seqs == list(range(seqs[0], seqs[0] + 61))
+    assert all(f.image.shape == (480, 640, 3) and f.image.dtype == np.uint8 for f in frames)
+    ts = np.array([f.t_device_ms for f in frames])
+    rate = 60 * 1000.0 / (ts[-1] - ts[0])
+    assert rate == pytest.approx(30.0, rel=0.01)
+    assert np.allclose(np.diff(ts), 1000.0 / 30, atol=0.5)
+    t_host = [f.t_host for f in frames]
+    assert all(b >= a for a, b in zip(t_host, t_host[1:]))
+    assert all(f.t_host * 1000.0 >= f.t_device_ms - 1e-6 for f in frames)   # received after it was sent
+    assert frames[0].timestamp_domain == "hardware_clock"
+    assert camera.stats.dropped == 0 and camera.stats.duplicates == 0 and camera.stats.overflowed == 0
+    assert camera.last_device_ms >= ts[-1]
+    assert camera.measured_fps() == pytest.approx(30.0, rel=0.01)
+    assert device.achieved_fps == pytest.approx(30.0, rel=0.01)
+
+
+@pytest.mark.parametrize("crop,out", [((160, 0, 960, 720), (640, 480)), ((200, 100, 640, 480), (640, 480))])
+def test_crop_and_resize(rig, crop, out):
+    camera, _ = rig(PatternD455, crop=crop, out_size=out)
+    camera.start()
+    img = _read(camera, 3)[-1].image
+    x0, y0, w, h = crop
+    sx, sy = w / out[0], h / out[1]
+    for u, v in ((10, 10), (320, 240), (600, 460)):
+        x = x0 + (u + 0.5) * sx - 0.5
+        y = y0 + (v + 0.5) * sy - 0.5
+        assert abs(int(img[v, u, 0]) - x / 5) <= 1.0
+        assert abs(int(img[v, u, 1]) - y / 3) <= 1.0
+
+
+def test_dropped_frames_are_counted_from_frame_numbers(rig):
+    camera, device = rig()
+    camera.start()
+    _read(camera, 5)
+    device.drop_frames(4)
+    frames = _read(camera, 6)
+    gaps = [b.seq - a.seq for a, b in zip(frames, frames[1:])]
+    assert sorted(gaps) == [1, 1, 1, 1, 5]
+    assert camera.stats.dropped == 4
+    assert camera.describe().extra["dropped_by_number"] == 4
+
+
+def test_slow_frames_are_counted_from_timestamp_gaps(rig):
+    camera, device = rig()
+    camera.start()
+    _read(camera, 3)
+    device.slow_frames(3)                                 # 10 Hz, consecutive frame numbers
+    frames = _read(camera, 6)
+    assert all(b.seq - a.seq == 1 for a, b in zip(frames, frames[1:]))
+    extra = camera.describe().extra
+    assert extra["dropped_by_number"] == 0 and extra["dropped_by_time"] >= 8
+    assert camera.stats.dropped == extra["dropped_by_time"]
+
+
+def test_buffer_overflow_drops_oldest(rig):
+    camera, _ = rig(buffer_frames=4)
+    camera.start()
+    camera.read(1.0)
+    deadline = time.monotonic() + 10.0
+    while camera.stats.received < 12 and time.monotonic() < deadline:   # nobody reads our buffer meanwhile
+        time.sleep(0.01)
+    assert camera.stats.overflowed >= 7
+    newest = _read(camera, 4)
+    assert [f.seq for f in newest] == list(range(newest[0].seq, newest[0].seq + 4))
+    assert newest[0].seq >= 9
+
+
+def test_no_camera_raises_nodevice_within_2_s():
+    camera = RealSenseCamera(context=rs.context())          # default start_timeout_s = 2.0
+    t0 = time.monotonic()
+    with pytest.raises(NoDevice) as err:
+        camera.start()
+    assert time.monotonic() - t0 < 2.0
+    assert "\n" not in str(err.value) and "no RealSense camera" in str(err.value)
+
+
+def test_wrong_serial_names_what_is_connected(rig):
+    camera, device = rig()
+    other = RealSenseCamera(serial="123456789", context=device.context, start_timeout_s=0.3)
+    with pytest.raises(NoDevice, match=device.serial):
+        other.start()
+
+
+def test_unsupported_mode_is_a_clear_error(rig):
+    camera, _ = rig(width=640, height=480, crop=None)
+    with pytest.raises(CameraError, match="1280x720@30"):
+        camera.start()
+
+
+def test_disconnect_makes_read_fail_within_the_timeout(rig):
+    camera, device = rig()
+    camera.start()
+    _read(camera, 3)
+    device.disconnect()
+    while True:                                            # drain what was already in flight
+        try:
+            camera.read(0.2)
+        except CameraError:
+            break
+    t_sim, t_wall = camera.clock.now(), time.monotonic()
+    with pytest.raises(CameraError, match="no frame within 0.50 s"):
+        camera.read(0.5)
+    assert camera.clock.now() - t_sim >= 0.5
+    assert time.monotonic() - t_wall < 2.0
+
+
+def test_describe_stop_and_list(rig):
+    camera, device = rig(exposure_us=20000)
+    camera.start()
+    camera.read(1.0)
+    info = camera.describe()
+    assert info.kind == "camera" and info.model == "Intel RealSense D455"
+    assert info.serial == device.serial and info.firmware == device.firmware
+    assert info.mode == "1280x720 rgb8 @30 -> 640x480"
+    assert info.sdk == f"pyrealsense2 {rs.__version__}"
+    assert info.extra["timestamp_domain"] == "hardware_clock"
+    sensor = device._sensor
+    assert sensor.get_option(rs.option.exposure) == 200.0          # 20 ms in 100 us units
+    assert sensor.get_option(rs.option.enable_auto_exposure) == 0.0
+    assert sensor.get_option(rs.option.auto_exposure_priority) == 0.0
+    camera.stop()
+    camera.stop()                                                   # idempotent
+    assert not camera.streaming
+    cams = list_cameras(device.context)
+    assert [(c.model, c.serial, c.extra["has_color"]) for c in cams] == [("Intel RealSense D455", device.serial, True)]
+    assert list_cameras(rs.context()) == []

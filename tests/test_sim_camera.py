@@ -1,0 +1,107 @@
+"""The simulated D455: the direct backend (no pyrealsense2), backend selection, and the software device's
+behaviour (renders only while streamed, 30 Hz in simulated time, backpressure from a slow reader)."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from drivers.errors import CameraError
+from drivers.types import ColorCamera
+from mock.catalog import load_catalog
+from mock.sim_camera import SimCameraDirect, make_sim_camera
+from mock.simclock import SimClock
+from mock.world import World
+
+
+@pytest.fixture
+def world_clock():
+    clock = SimClock(speed=float("inf"))
+    world = World(load_catalog()["tennis_ball"], clock)
+    world.start()
+    clock.start()
+    world.place_object()
+    yield world, clock
+    clock.stop()
+
+
+def test_direct_camera_serves_the_same_stream(world_clock):
+    world, clock = world_clock
+    sim = make_sim_camera(world, clock, backend="direct")
+    cam = sim.camera
+    assert sim.backend == "direct" and isinstance(cam, SimCameraDirect) and isinstance(cam, ColorCamera)
+    cam.start()
+    try:
+        frames = [cam.read(1.0) for _ in range(31)]
+        assert [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + 31))
+        assert frames[0].image.shape == (480, 640, 3) and frames[0].image.dtype == np.uint8
+        rate = 30 * 1000.0 / (frames[-1].t_device_ms - frames[0].t_device_ms)
+        assert rate == pytest.approx(30.0, rel=0.01)
+        assert cam.achieved_fps == pytest.approx(30.0, rel=0.01)
+        info = cam.describe()
+        assert "direct" in info.mode and info.extra["backend"] == "direct"
+        cam.drop_frames(2)
+        more = [cam.read(1.0) for _ in range(4)]
+        both = frames + more
+        assert sorted(b.seq - a.seq for a, b in zip(both, both[1:]))[-2:] == [1, 3]
+        assert cam.stats.dropped == 2
+        cam.disconnect()
+        with pytest.raises(CameraError):
+            while True:
+                cam.read(0.3)
+    finally:
+        sim.close()
+
+
+def test_auto_backend_uses_the_software_device_when_available(world_clock):
+    pytest.importorskip("pyrealsense2")
+    world, clock = world_clock
+    sim = make_sim_camera(world, clock)
+    try:
+        assert sim.backend == "realsense"
+        assert sim.camera.describe().sdk.startswith("pyrealsense2")
+    finally:
+        sim.close()
+
+
+def test_software_device_renders_only_while_streamed(world_clock):
+    pytest.importorskip("pyrealsense2")
+    world, clock = world_clock
+    sim = make_sim_camera(world, clock)
+    try:
+        clock.wait_until(clock.now() + 0.5)
+        assert sim.device.frames_sent == 0                 # powered, nobody streaming: no render cost
+        sim.camera.start()
+        frames = [sim.camera.read(1.0) for _ in range(10)]
+        assert sim.device.frames_sent >= 10 and frames[0].seq == 1
+        sim.camera.stop()
+        clock.wait_until(clock.now() + 0.1)                # a tick may have been under way during stop()
+        sent = sim.device.frames_sent
+        clock.wait_until(clock.now() + 0.5)
+        assert sim.device.frames_sent == sent
+    finally:
+        sim.close()
+
+
+def test_simulated_time_waits_for_a_slow_reader(world_clock):
+    """The reader thread is slowed (a slow machine); the clock must wait for it rather than lose frames."""
+    pytest.importorskip("pyrealsense2")
+    world, clock = world_clock
+    sim = make_sim_camera(world, clock, queue_size=4)
+    cam = sim.camera
+    original = cam._gaps.update
+
+    def slow_update(number, ts):
+        time.sleep(0.03)
+        return original(number, ts)
+
+    cam._gaps.update = slow_update
+    try:
+        cam.start()
+        frames = [cam.read(2.0) for _ in range(40)]
+        assert [f.seq for f in frames] == list(range(1, 41))
+        assert cam.stats.dropped == 0
+        assert clock.waits_for_consumers > 0
+    finally:
+        sim.close()
