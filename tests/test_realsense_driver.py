@@ -98,9 +98,11 @@ def test_dropped_frames_are_counted_from_frame_numbers(rig):
     camera.start()
     _read(camera, 5)
     device.drop_frames(4)
-    frames = _read(camera, 6)
+    # Frames rendered before the drop may still be buffered (the simulation runs up to a queue ahead of
+    # the reader), so read well past the point where the gap must have appeared.
+    frames = _read(camera, 20)
     gaps = [b.seq - a.seq for a, b in zip(frames, frames[1:])]
-    assert sorted(gaps) == [1, 1, 1, 1, 5]
+    assert sorted(gaps) == [1] * 18 + [5]
     assert camera.stats.dropped == 4
     assert camera.describe().extra["dropped_by_number"] == 4
 
