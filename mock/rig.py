@@ -22,14 +22,14 @@ class SimRig:
     """Owns the simulated world and devices. `start()` runs the clock; `stop()` ends everything."""
 
     def __init__(self, obj: ObjectSpec, *, speed: float = 1.0, seed: int = 0, f_max_n: float = 40.0,
-                 geometry: Geometry | None = None, camera_size: tuple[int, int] = (1280, 720),
-                 camera_fps: float = 30.0, layout: XelaLayout | None = None, tactile_rate_hz: float = 100.0,
-                 prefer_realsense: bool = True):
+                 geometry: Geometry | None = None, camera_kwargs: dict | None = None,
+                 layout: XelaLayout | None = None, tactile_rate_hz: float = 100.0, camera_backend: str = "auto"):
         self.clock = SimClock(speed=speed)
         self.world = World(obj, self.clock, geometry=geometry, f_max_n=f_max_n, seed=seed)
         self.arm_api = SimXArmAPI(self.world, self.clock, port="127.0.0.1")
-        self.camera = make_sim_camera(self.world, self.clock, width=camera_size[0], height=camera_size[1],
-                                      fps=camera_fps, prefer_realsense=prefer_realsense)
+        # The simulated D455 (a software device inside pyrealsense2) with our real driver reading it.
+        self.camera = make_sim_camera(self.world, self.clock, seed=seed, backend=camera_backend,
+                                      **(camera_kwargs or {}))
         self.can_channel = f"rig-sim-{uuid.uuid4().hex[:8]}"
         self._can_tx = can.Bus(interface="virtual", channel=self.can_channel, preserve_timestamps=True)
         self.layout = layout or XelaLayout("uSPa44", "le", [1, 2])
@@ -45,7 +45,6 @@ class SimRig:
         if self._started:
             return
         self.world.start()
-        self.camera.start()
         self.xela.start()
         self.clock.start()
         self._started = True
@@ -54,9 +53,9 @@ class SimRig:
         if not self._started:
             return
         self._started = False
-        for part in (self.xela, self.camera):
+        for stop in (self.xela.stop, self.camera.close):
             try:
-                part.stop()
+                stop()
             except Exception:
                 pass
         self.clock.stop()

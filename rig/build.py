@@ -25,9 +25,7 @@ def gripper_table(cfg: dict) -> GripperTable:
 
 
 def xela_layout(cfg: dict) -> XelaLayout:
-    t = cfg["tactile"]
-    return XelaLayout(t["id_scheme"], t["byte_order"], list(t["controller_ids"]),
-                      id_table=list(t["id_table"]) or None, start_stop_frames=t["start_stop_frames"])
+    return XelaLayout.from_config(cfg["tactile"])
 
 
 def parse_sim_speed(value) -> float:
@@ -130,7 +128,6 @@ def _build_hardware(cfg: dict, start_streams: bool) -> BuiltRig:
 def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: bool) -> BuiltRig:
     import can
 
-    from drivers.realsense import RealSenseCamera
     from drivers.xarm import XArmDriver
     from drivers.xela import XelaSensors
     from mock.catalog import load_catalog
@@ -144,50 +141,39 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
     speed = sim_speed if sim_speed is not None else s["speed"]
     grasp = p["grasp_pose"]
     geometry = Geometry(object_xy=(grasp[0], grasp[1]),
-                        tcp_z_at_table=grasp[2] - Geometry.pad_bottom_clearance_mm - Geometry.pad_height_mm / 2,
+                        tcp_z_at_table=grasp[2] - Geometry.pad_bottom_clearance_mm,
                         home_pose=(grasp[0], grasp[1], grasp[2] + p["approach_height_mm"], *grasp[3:]))
-    cam = cfg["camera"]
     stack = ExitStack()
     try:
+        cam_kwargs = _camera_kwargs(cfg)
+        cam_kwargs.pop("serial")
+        cam_kwargs.pop("start_timeout_s")
         sim = SimRig(object_spec, speed=speed, seed=s["seed"], f_max_n=cfg["gripper"]["force_limit_n"],
-                     geometry=geometry, camera_size=(cam["width"], cam["height"]), camera_fps=cam["fps"],
-                     layout=xela_layout(cfg), tactile_rate_hz=cfg["tactile"]["rate_hz"])
+                     geometry=geometry, camera_kwargs=cam_kwargs, layout=xela_layout(cfg),
+                     tactile_rate_hz=cfg["tactile"]["rate_hz"])
         sim.start()
         stack.callback(sim.stop)
         clock = sim.clock
         arm = XArmDriver(api=sim.arm_api, clock=clock, **{**_arm_kwargs(cfg), "ip": "127.0.0.1"})
         arm.connect()
         stack.callback(arm.close)
-        camera = _sim_camera_driver(sim, cfg, clock)
+        camera = sim.camera.camera          # our RealSense driver over the software device (or the direct one)
         rx = can.Bus(interface="virtual", channel=sim.can_channel)
-        tactile = XelaSensors(bus=rx, clock=clock, **_tactile_kwargs(cfg))
+        stack.callback(rx.shutdown)
+        tactile = XelaSensors(bus=rx, channel=sim.can_channel, clock=clock, **_tactile_kwargs(cfg))
         if start_streams:
             camera.start()
             stack.callback(camera.stop)
             tactile.start()
             stack.callback(tactile.stop)
-        else:
-            stack.callback(rx.shutdown)
-        # Simulated time waits for our drivers' reader threads rather than outrunning them.
-        clock.add_consumer("camera", lambda: None if camera.last_device_ms is None else camera.last_device_ms / 1e3)
-        clock.add_consumer("tactile", lambda: None if tactile.last_device_ms is None else tactile.last_device_ms / 1e3)
+        # Simulated time waits for our drivers' reader threads rather than outrunning them (the simulated
+        # camera registers its own reader).
+        clock.add_consumer("tactile", tactile.reader_position_s)
     except BaseException:
         stack.close()
         raise
     devices = RigDevices(arm=arm, camera=camera, tactile=tactile, clock=clock, backend="mock")
     return BuiltRig(devices=devices, cfg=cfg, sim=sim, _stack=stack)
-
-
-def _sim_camera_driver(sim, cfg: dict, clock):
-    """The real RealSense driver over the software device; the direct simulated camera where pyrealsense2
-    cannot be installed (the simulated camera says so in its description)."""
-    context = getattr(sim.camera, "context", None)
-    if context is None:
-        return sim.camera
-    from drivers.realsense import RealSenseCamera
-    kwargs = _camera_kwargs(cfg)
-    kwargs["serial"] = ""
-    return RealSenseCamera(context=context, clock=clock, **kwargs)
 
 
 def data_dir_writable(path: Path) -> Path:
