@@ -8,9 +8,11 @@ import math
 import uuid
 
 import can
+import numpy as np
 
 from drivers.xela_layout import XelaLayout
 from mock.catalog import ObjectSpec
+from mock.render import render_eye_in_hand
 from mock.sim_camera import make_sim_camera
 from mock.sim_xarm import SimXArmAPI
 from mock.sim_xela import SimXela
@@ -26,8 +28,10 @@ class SimRig:
                  layout: XelaLayout | None = None, tactile_rate_hz: float = 100.0, camera_backend: str = "auto"):
         self.clock = SimClock(speed=speed)
         self.world = World(obj, self.clock, geometry=geometry, f_max_n=f_max_n, seed=seed)
-        self.arm_api = SimXArmAPI(self.world, self.clock, port="127.0.0.1")
+        # Built like the driver builds the real SDK object: not connected until the driver connects it.
+        self.arm_api = SimXArmAPI(self.world, self.clock, port="127.0.0.1", do_not_open=True)
         # The simulated D455 (a software device inside pyrealsense2) with our real driver reading it.
+        self._camera_kwargs = dict(camera_kwargs or {})
         self.camera = make_sim_camera(self.world, self.clock, seed=seed, backend=camera_backend,
                                       **(camera_kwargs or {}))
         self.can_channel = f"rig-sim-{uuid.uuid4().hex[:8]}"
@@ -46,8 +50,16 @@ class SimRig:
             return
         self.world.start()
         self.xela.start()
+        self._warm_up_renderer()
         self.clock.start()
         self._started = True
+
+    def _warm_up_renderer(self) -> None:
+        """Build the renderer's per-resolution scene caches (about a second) before simulated time starts,
+        so the first frame does not hold the clock while readers time out."""
+        kw = self._camera_kwargs
+        render_eye_in_hand(self.world.snapshot(), kw.get("width", 1280), kw.get("height", 720),
+                           np.random.default_rng(0))
 
     def stop(self) -> None:
         if not self._started:

@@ -39,7 +39,7 @@ def measure_rates(devices: RigDevices, seconds: float = 3.0) -> list[StreamRate]
     def tactile_loop():
         try:
             while not stop.is_set():
-                s = devices.tactile.read(timeout_s=1.0)
+                s = devices.tactile.read(timeout_s=3.0)
                 tac_t[s.sensor].append(s.t_device_ms)
         except DeviceError as exc:
             failure.append(exc)
@@ -49,7 +49,7 @@ def measure_rates(devices: RigDevices, seconds: float = 3.0) -> list[StreamRate]
     try:
         end = clock.now() + seconds
         while clock.now() < end:
-            cam_t.append(devices.camera.read(timeout_s=2.0).t_device_ms)
+            cam_t.append(devices.camera.read(timeout_s=3.0).t_device_ms)
     finally:
         stop.set()
         th.join(timeout=3.0)
