@@ -1,0 +1,78 @@
+"""What `rig collect` and `rig calibrate-critical-width` share: resolving the object (registry on hardware,
+catalog on the simulated rig), checking the data folder before anything moves, and the progress bar."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from protocols.hooks import Progress
+from protocols.registry import ObjectInfo, load_registry
+from rig.commands.common import resolve_object_spec
+from rig.errors import UserError
+
+
+def check_data_dir(path: str | Path) -> Path:
+    """DATA must be creatable and writable; checked without creating it (bad input leaves nothing behind)."""
+    path = Path(path)
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise UserError(f"data folder {path}: {probe} is a file, not a folder; pass --data DIR")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise UserError(f"data folder {path} is not writable; pass --data DIR on a writable disk")
+    return path
+
+
+def resolve_object(args, cfg: dict, data_dir: Path):
+    """(ObjectInfo, catalog spec or None). On the simulated rig the catalog describes the object and the
+    registry keeps its calibration; on hardware the registry (or --width-mm) describes it."""
+    name = args.object
+    if not name:
+        raise UserError("name the object with --object NAME")
+    registry = load_registry(data_dir) if (data_dir / "objects.toml").exists() else {}
+    if args.mock:
+        spec = resolve_object_spec(args, cfg)
+        info = registry.get(name) or ObjectInfo(name=name)
+        info.category, info.width_mm, info.mass_g = spec.category, spec.width_mm, spec.mass_g
+        return info, spec
+    info = registry.get(name)
+    width = getattr(args, "width_mm", None)
+    if info is None and width is None:
+        raise UserError(f"unknown object '{name}': it is not in {data_dir / 'objects.toml'}; register it with "
+                        f"`rig calibrate-critical-width --object {name} --width-mm W --category C --mass-g M`")
+    if info is None:
+        info = ObjectInfo(name=name)
+    if width is not None:
+        info.width_mm = float(width)
+        info.category = getattr(args, "category", None) or info.category
+        info.mass_g = float(getattr(args, "mass_g", None) or info.mass_g)
+    return info, None
+
+
+class ProgressBar:
+    """One tqdm bar per object run: trial i of N, the current phase, ETA."""
+
+    def __init__(self, desc: str, total: int, quiet: bool = False):
+        from tqdm import tqdm
+        self._bar = tqdm(total=total, desc=desc, unit="trial", disable=quiet, dynamic_ncols=True,
+                         bar_format="{desc} {n_fmt}/{total_fmt} |{bar:20}| {postfix} [{elapsed}<{remaining}]")
+        self.notes: list[str] = []
+
+    def __call__(self, p: Progress) -> None:
+        if self._bar.total != p.total:
+            self._bar.total = p.total
+        if p.kind == "trial_start":
+            self._bar.set_postfix_str(f"{p.trial} @ {p.width_mm:.2f} mm", refresh=True)
+        elif p.kind == "phase":
+            self._bar.set_postfix_str(f"{p.trial} @ {p.width_mm:.2f} mm: {p.phase}", refresh=True)
+        elif p.kind == "trial_end":
+            self._bar.update(1)
+            self._bar.set_postfix_str(f"{p.trial}: {p.message}", refresh=True)
+        elif p.kind == "note":
+            self.notes.append(p.message)
+
+    def close(self) -> None:
+        self._bar.close()

@@ -1,0 +1,62 @@
+"""`rig calibrate-critical-width --object NAME`: bisection over grasp-lift attempts for the widest opening that
+still lifts the object; the result and its bracket go into DATA/objects.toml."""
+from __future__ import annotations
+
+import argparse
+
+from protocols.calibration import calibrate
+from rig.app_hooks import rig_hooks
+from rig.commands.acquire_common import ProgressBar, check_data_dir, resolve_object
+from rig.commands.common import add_rig_args, load_cfg_from_args, sim_speed_from_args
+
+
+def register(sub) -> None:
+    p = sub.add_parser("calibrate-critical-width", help="find the widest gripper opening that still lifts an object")
+    add_rig_args(p)
+    p.add_argument("--judge", choices=("auto", "ask"), default="auto",
+                   help="auto: the evidence label from the recording; ask: the operator decides each attempt")
+    p.add_argument("--tolerance", type=float, default=0.5, help="stop when the bracket is narrower (mm)")
+    p.add_argument("--max-attempts", type=int, default=12)
+    p.add_argument("--width-mm", type=float, default=None, help="hardware: register a new object with this width")
+    p.add_argument("--category", default=None, choices=("prism", "sphere", "cylinder", "composite"))
+    p.add_argument("--mass-g", type=float, default=None)
+    p.add_argument("--yes", action="store_true", help="do not prompt the operator to place the object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=run)
+
+
+def _ask(info: dict) -> bool:
+    ev = info["evidence"]
+    answer = input(f"attempt {info['attempt']} at {info['width_mm']:.2f} mm (evidence: displacement "
+                   f"{ev.get('image_displacement_mm')} mm, label {ev.get('label')}): did it hold? [y/n] ")
+    return answer.strip().lower().startswith("y")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rig.build import build_rig
+
+    cfg = load_cfg_from_args(args)
+    data_dir = check_data_dir(args.data)
+    info, spec = resolve_object(args, cfg, data_dir)
+    if not 0 < info.width_mm <= cfg["gripper"]["max_opening_mm"]:
+        from rig.errors import UserError
+        raise UserError(f"object '{info.name}' is {info.width_mm:g} mm wide: outside the gripper's usable range "
+                        f"(0, {cfg['gripper']['max_opening_mm']:g}] mm")
+    speed = sim_speed_from_args(args)
+    with build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
+        built.devices.arm.enable()
+        bar = ProgressBar(f"calibrate {info.name}", args.max_attempts, quiet=args.quiet)
+        try:
+            result = calibrate(built.devices, cfg, data_dir, info, rig_hooks(built, args.yes), judge=args.judge,
+                               tolerance=args.tolerance, max_attempts=args.max_attempts, progress=bar,
+                               ask=_ask if args.judge == "ask" else None)
+        finally:
+            bar.close()
+            built.devices.arm.stop()
+    for h in result.history:
+        print(f"  attempt {h['attempt']:2d}  {h['width_mm']:7.3f} mm  {'stable' if h['label'] else 'slip'}")
+    state = "converged" if result.converged else f"NOT converged in {result.attempts} attempts"
+    print(f"{info.name}: critical width {result.critical_width_mm:.3f} mm, bracket "
+          f"[{result.bracket[0]:.3f}, {result.bracket[1]:.3f}] mm ({state}); "
+          f"recorded in {data_dir / 'objects.toml'}")
+    return 0 if result.converged else 1

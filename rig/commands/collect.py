@@ -1,0 +1,74 @@
+"""`rig collect --object NAME`: grasps at preset widths around the critical width, recorded and labelled."""
+from __future__ import annotations
+
+import argparse
+
+from protocols.collection import plan_widths, run_collection
+from protocols.registry import upsert_object
+from protocols.widths import parse_widths
+from rig.app_hooks import rig_hooks
+from rig.commands.acquire_common import ProgressBar, check_data_dir, resolve_object
+from rig.commands.common import add_rig_args, load_cfg_from_args, sim_speed_from_args
+from rig.errors import UserError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("collect", help="record labelled grasps of one object around its critical width")
+    add_rig_args(p)
+    p.add_argument("--trials", type=int, default=None, help="number of trials (default [protocol] trials = 20)")
+    p.add_argument("--widths", default=None, help="comma-separated openings in mm instead of the schedule")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted collection")
+    p.add_argument("--yes", action="store_true", help="do not prompt the operator to place the object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=run)
+
+
+def print_summary(summary: dict) -> None:
+    print(f"\n{summary['object']}: {summary['complete']}/{summary['planned']} trials complete in {summary['path']}")
+    print(f"  {'trial':10s} {'width':>8s} {'label':>6s} {'evid.':>6s} {'disp mm':>8s} {'drops':>5s} "
+          f"{'age p95':>8s}  flags")
+    for r in summary["trials"]:
+        if r["status"] != "done":
+            print(f"  {r['trial']:10s} {r['width_mm']:8.2f}  (missing)")
+            continue
+        disp = r.get("image_displacement_mm")
+        age = r.get("tactile_age_ms_p95")
+        print(f"  {r['trial']:10s} {r['width_mm']:8.2f} {r['label']:6d} {str(r.get('evidence_label')):>6s} "
+              f"{(f'{disp:.1f}' if disp is not None else '-'):>8s} {str(r.get('dropped', '-')):>5s} "
+              f"{(f'{age:.1f}' if age is not None else '-'):>8s}  {'; '.join(r['flags'])}")
+    s = summary["sync"]
+    print(f"  labels: {summary['labels']['stable']} stable, {summary['labels']['slip']} slip "
+          f"(usable trials {summary['usable']}); flagged: {len(summary['flagged'])}; "
+          f"evidence disagreements: {len(summary['disagreements'])}; re-queued: {len(summary['requeued'])}")
+    if s:
+        print("  sync: " + ", ".join(f"{k} {v}" for k, v in s.items() if not isinstance(v, (dict, list))))
+
+
+def run(args: argparse.Namespace) -> int:
+    from rig.build import build_rig
+
+    cfg = load_cfg_from_args(args)
+    data_dir = check_data_dir(args.data)
+    info, spec = resolve_object(args, cfg, data_dir)
+    if info.critical_width_mm is None:
+        raise UserError(f"object '{info.name}' has no critical width yet: run "
+                        f"`rig calibrate-critical-width --object {info.name}{' --mock' if args.mock else ''}` first")
+    widths = parse_widths(args.widths, cfg["gripper"]["max_opening_mm"]) if args.widths else None
+    try:
+        planned, _ = plan_widths(cfg, info, args.trials, widths)       # validates before anything is written
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    speed = sim_speed_from_args(args)
+    with build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
+        upsert_object(data_dir, info)
+        built.devices.arm.enable()
+        bar = ProgressBar(f"collect {info.name}", len(planned), quiet=args.quiet)
+        try:
+            summary = run_collection(built.devices, cfg, data_dir, info, rig_hooks(built, args.yes),
+                                     trials=args.trials, widths=widths, resume=args.resume, progress=bar)
+        finally:
+            bar.close()
+            built.devices.arm.stop()
+    print_summary(summary)
+    ok = summary["complete"] == summary["planned"] and not summary["missing"]
+    return 0 if ok else 1
