@@ -1,0 +1,64 @@
+"""`rig train`: train a slip classifier on a built dataset (alone, or under `torchrun --nproc_per_node N`)."""
+from __future__ import annotations
+
+import argparse
+
+from rig.errors import UserError
+
+
+def _kernels(text: str) -> list[int]:
+    try:
+        ks = [int(k) for k in text.split(",") if k.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"kernels must be comma-separated integers, not {text!r}") from None
+    if not ks or any(k < 1 for k in ks):
+        raise argparse.ArgumentTypeError(f"kernels must be positive integers, not {text!r}")
+    return ks
+
+
+def register(sub) -> None:
+    # Defaults live in rig.train.TrainConfig (None here = take them); importing it would pull torch into
+    # every `rig` start.
+    p = sub.add_parser("train", help="train cnn-mstcn / cnn-tcn / cnn-lstm on a dataset (cached features)")
+    p.add_argument("--dataset", required=True, help="dataset folder from `rig dataset build`")
+    p.add_argument("--model", default="cnn-mstcn", choices=("cnn-mstcn", "cnn-tcn", "cnn-lstm"))
+    p.add_argument("--modality", default="both", choices=("visual", "tactile", "both"))
+    p.add_argument("--out", required=True, help="run folder to write (config, checkpoints, curve)")
+    p.add_argument("--backbone", default=None, choices=("resnet18", "resnet34", "efficientnet_lite0"),
+                   help="frozen image backbone (default resnet34 with --backbone-weights; without weights "
+                        "efficientnet_lite0 with its package ImageNet weights)")
+    p.add_argument("--backbone-weights", default=None,
+                   help="torchvision-format state-dict FILE, 'package' (efficientnet_lite0) or 'random'")
+    p.add_argument("--epochs", type=int, default=None, help="epochs (default: rig.train.DEFAULT_EPOCHS)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: rig.train.DEFAULT_LR)")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--kernels", type=_kernels, default=[5, 5],
+                   help="branch kernels of the visual/tactile MS-TCN, e.g. 5,5 (paper) or 3,5 (multi-scale)")
+    p.add_argument("--fusion-kernels", type=_kernels, default=[3, 3], help="branch kernels of the fusion MS-TCN")
+    p.add_argument("--weight-decay", type=float, default=0.0)
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last epoch")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(handler=_train)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from rig.train import TrainConfig, train
+    if args.batch_size < 1 or (args.epochs is not None and args.epochs < 1):
+        raise UserError("--batch-size and --epochs must be at least 1")
+    given = {"epochs": args.epochs, "lr": args.lr}
+    cfg = TrainConfig(dataset=args.dataset, out=args.out, model=args.model, modality=args.modality,
+                      backbone=args.backbone, backbone_weights=args.backbone_weights,
+                      batch_size=args.batch_size, seed=args.seed, kernels=args.kernels,
+                      fusion_kernels=args.fusion_kernels, weight_decay=args.weight_decay, resume=args.resume,
+                      device=args.device, progress=not args.no_progress,
+                      **{k: v for k, v in given.items() if v is not None})
+    summary = train(cfg)
+    if summary["rank"] == 0:
+        b = summary["best"]
+        print(f"trained {args.model}/{args.modality}: best validation accuracy {b['val_acc']:.4f} "
+              f"(epoch {b['epoch']}) -> {args.out}")
+        if summary["backbone"]:
+            print(f"backbone: {summary['backbone']['note']}")
+    return 0

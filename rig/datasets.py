@@ -1,0 +1,382 @@
+"""Datasets: a manifest of seq-len windows over recorded trials, split by object (never by window).
+
+A dataset is a folder:
+
+```
+DATASET/manifest.json      what `build_dataset` wrote: source DATA folder, seq_len, label source, tactile
+                           encoding, object -> split, one row per trial and per window
+DATASET/cache/<key>/       frozen-backbone features, one .npy per trial (rig.features)
+```
+
+The manifest only points at trial files; the raw frames and raw tactile counts stay where acquisition wrote
+them, so the visual and tactile inputs are always derived from the originals (rig.features, rig.tactile_encoding).
+
+Windows: stride 1 over each trial's valid frames (first..last inclusive), so 21 valid frames and seq_len 13 give
+9 windows, as in the paper. Every window of a trial carries the trial's label (the protocol's schedule label, or
+the evidence label with `label="evidence"`). Splits are by object so test objects are never seen in training;
+a seeded fraction split is stratified by category (meta "category", else the simulated catalog).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import Counter, defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from protocols.trial_files import Trial, TrialFormatError, atomic_write_json, list_trials
+from rig import tactile_encoding
+from rig.errors import UserError
+
+MANIFEST_NAME = "manifest.json"
+MANIFEST_FORMAT = "rig-dataset"
+MANIFEST_VERSION = 1
+SPLITS = ("train", "val", "test")
+LABEL_NAMES = {0: "slip", 1: "stable"}
+
+
+# ------------------------------------------------------------------------------------------ tactile kinds
+
+def tactile_kind(trial: Trial) -> str:
+    """A trial's tactile modality as declared in meta.json ("array" = XELA counts in tactile.npy)."""
+    info = trial.meta.get("tactile")
+    if isinstance(info, dict) and info.get("kind"):
+        return str(info["kind"])
+    return "array"
+
+
+class ArrayTactile:
+    """XELA 4x4x3 arrays: encoded on load from the raw counts (rig.tactile_encoding)."""
+
+    kind = "array"
+
+    def params(self, sensors: list[int]) -> dict:
+        return tactile_encoding.encoding_params(sensors)
+
+    def check_trial(self, trial: Trial, sensors: list[int]) -> None:
+        n = (trial.meta.get("tactile") or {}).get("sensors")
+        if n is not None and int(n) <= max(sensors):
+            raise UserError(f"{trial.path}: has {n} tactile sensor(s), the dataset asks for {len(sensors)} "
+                            f"(pass --sensors 1)")
+
+    def load(self, trial: Trial, sensors: list[int]) -> np.ndarray:
+        """float32 (n_frames, S, 3, 4, 4) for every frame of the trial."""
+        raw = trial.tactile()
+        if raw.shape[1] <= max(sensors):
+            raise UserError(f"{trial.path}: tactile.npy holds {raw.shape[1]} sensor(s), the dataset asks for "
+                            f"{len(sensors)} (rebuild with --sensors 1)")
+        return tactile_encoding.encode_array(raw, tactile_encoding.trial_baseline(trial), sensors)
+
+
+# The place another tactile modality plugs in (issue 6: optical frames through an image backbone and the
+# feature cache): an object with kind, params(sensors), check_trial(trial, sensors), load(trial, sensors).
+TACTILE_KINDS: dict[str, object] = {"array": ArrayTactile()}
+
+
+def tactile_handler(kind: str):
+    try:
+        return TACTILE_KINDS[kind]
+    except KeyError:
+        raise UserError(f"tactile kind {kind!r} is not supported by this rig (known: "
+                        f"{', '.join(sorted(TACTILE_KINDS))})") from None
+
+
+# ----------------------------------------------------------------------------------------------- categories
+
+def object_category(trial: Trial, catalog: dict | None) -> str:
+    """meta "category", else the simulated catalog's, else "unknown"."""
+    cat = trial.meta.get("category")
+    if cat:
+        return str(cat)
+    if catalog and trial.object in catalog:
+        return catalog[trial.object].category
+    return "unknown"
+
+
+def _default_catalog() -> dict:
+    try:
+        from mock.catalog import load_catalog
+        return load_catalog()
+    except Exception:       # the catalog is only a fallback for trials that do not record their category
+        return {}
+
+
+# ------------------------------------------------------------------------------------------------- splitting
+
+def _parse_names(value) -> list[str]:
+    if value is None:
+        return []
+    if isinstance(value, str):
+        return [v.strip() for v in value.split(",") if v.strip()]
+    return [str(v) for v in value]
+
+
+def _allocate(available: dict[str, int], total: int, rng: np.random.Generator) -> dict[str, int]:
+    """How many of `total` to take from each category, proportional to what is available (largest remainder,
+    ties broken at random by the seeded rng)."""
+    n = sum(available.values())
+    total = min(total, n)
+    if n == 0 or total == 0:
+        return {c: 0 for c in available}
+    quota = {c: available[c] * total / n for c in available}
+    take = {c: int(math.floor(q)) for c, q in quota.items()}
+    cats = sorted(available)
+    tiebreak = {c: rng.random() for c in cats}
+    order = sorted(cats, key=lambda c: (-(quota[c] - take[c]), tiebreak[c]))
+    for c in order:
+        if sum(take.values()) >= total:
+            break
+        if take[c] < available[c]:
+            take[c] += 1
+    return take
+
+
+def split_objects(categories: dict[str, str], test_objects=None, val_objects=None, test_frac: float = 0.25,
+                  val_frac: float = 0.15, seed: int = 0) -> dict[str, str]:
+    """object -> "train" | "val" | "test". Named objects go where they are named; the rest are drawn by a seeded
+    fraction (of all objects), stratified by category. Refuses unknown names and an object named in two splits."""
+    objects = sorted(categories)
+    test = _parse_names(test_objects)
+    val = _parse_names(val_objects)
+    unknown = sorted(set(test + val) - set(objects))
+    if unknown:
+        raise UserError(f"object(s) {', '.join(unknown)} are not in the data (objects: {', '.join(objects)})")
+    both = sorted(set(test) & set(val))
+    if both:
+        raise UserError(f"leaking split: {', '.join(both)} named in both --test-objects and --val-objects")
+    if not (0 <= test_frac < 1 and 0 <= val_frac < 1):
+        raise UserError("--test-frac and --val-frac must lie in [0, 1)")
+    rng = np.random.default_rng(seed)
+    split = {o: "train" for o in objects}
+    for o in test:
+        split[o] = "test"
+    for o in val:
+        split[o] = "val"
+    for name, names, frac in (("test", test, test_frac), ("val", val, val_frac)):
+        if names or frac == 0:
+            continue
+        want = max(1, int(round(frac * len(objects))))
+        pool = defaultdict(list)
+        for o in objects:
+            if split[o] == "train":
+                pool[categories[o]].append(o)
+        take = _allocate({c: len(v) for c, v in pool.items()}, want, rng)
+        for c in sorted(pool):
+            members = list(pool[c])
+            rng.shuffle(members)
+            for o in members[:take[c]]:
+                split[o] = name
+    return split
+
+
+# ------------------------------------------------------------------------------------------------- building
+
+def trial_windows(first: int, last: int, seq_len: int) -> list[int]:
+    """Start frames of every seq_len window, stride 1, inside [first, last] (inclusive)."""
+    return list(range(first, last - seq_len + 2))
+
+
+def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule", drop_flagged: bool = False,
+                  test_objects=None, val_objects=None, test_frac: float = 0.25, val_frac: float = 0.15,
+                  seed: int = 0, sensors: int = 2, catalog: dict | None = None,
+                  objects: list[str] | None = None) -> "Dataset":
+    """Scan DATA, window every usable trial, split by object, check the split, write DATASET/manifest.json."""
+    data_dir = Path(data_dir).resolve()
+    out_dir = Path(out_dir)
+    if not data_dir.is_dir():
+        raise UserError(f"data folder {data_dir} not found (record trials with `rig collect` or pass --data)")
+    if seq_len < 1:
+        raise UserError("--seq-len must be at least 1")
+    if label not in ("schedule", "evidence"):
+        raise UserError(f"--label must be 'schedule' or 'evidence', not {label!r}")
+    if sensors not in (1, 2):
+        raise UserError("--sensors must be 1 or 2")
+    sensor_ids = list(range(sensors))
+    try:
+        trials = list_trials(data_dir, objects=objects)
+    except TrialFormatError as exc:
+        raise UserError(str(exc)) from None
+    if not trials:
+        raise UserError(f"no completed trials under {data_dir}")
+    catalog = _default_catalog() if catalog is None else catalog
+
+    skipped = Counter()
+    rows, kinds = [], set()
+    for tr in trials:
+        if drop_flagged and tr.flagged:
+            skipped["flagged"] += 1
+            continue
+        lab = tr.label if label == "schedule" else tr.evidence_label
+        if lab is None:
+            skipped["no evidence label"] += 1
+            continue
+        if lab not in (0, 1):
+            raise UserError(f"{tr.path}: label {lab!r} is neither 0 (slip) nor 1 (stable)")
+        first, last = tr.valid_frames
+        starts = trial_windows(first, last, seq_len)
+        if not starts:
+            skipped[f"fewer than {seq_len} valid frames"] += 1
+            continue
+        kind = tactile_kind(tr)
+        tactile_handler(kind).check_trial(tr, sensor_ids)
+        kinds.add(kind)
+        rows.append((tr, int(lab), first, last, starts, object_category(tr, catalog), kind))
+    if not rows:
+        reasons = ", ".join(f"{n} {why}" for why, n in skipped.items()) or "none usable"
+        raise UserError(f"no usable trials under {data_dir} ({reasons})")
+    if len(kinds) > 1:
+        raise UserError(f"trials mix tactile kinds {sorted(kinds)}: build one dataset per kind (pass objects)")
+    kind = kinds.pop()
+
+    categories = {}
+    for tr, _, _, _, _, cat, _ in rows:
+        if categories.setdefault(tr.object, cat) != cat:
+            raise UserError(f"object {tr.object} has trials of two categories ({categories[tr.object]}, {cat})")
+    split = split_objects(categories, test_objects, val_objects, test_frac, val_frac, seed)
+
+    trial_rows, windows = [], []
+    for tr, lab, first, last, starts, cat, _ in rows:
+        rel = tr.path.relative_to(data_dir).as_posix()
+        s = split[tr.object]
+        trial_rows.append({"path": rel, "object": tr.object, "category": cat, "label": lab, "split": s,
+                           "valid_frames": [first, last], "n_frames": tr.n_frames, "flagged": tr.flagged})
+        windows += [{"trial": rel, "start": st, "label": lab, "object": tr.object, "category": cat, "split": s}
+                    for st in starts]
+
+    manifest = {
+        "format": MANIFEST_FORMAT, "version": MANIFEST_VERSION,
+        "data": str(data_dir), "data_relative": os.path.relpath(data_dir, out_dir.resolve()),
+        "seq_len": seq_len, "stride": 1, "label_source": label, "drop_flagged": drop_flagged,
+        "split_params": {"test_objects": _parse_names(test_objects), "val_objects": _parse_names(val_objects),
+                         "test_frac": test_frac, "val_frac": val_frac, "seed": seed},
+        "skipped": dict(skipped),
+        "tactile": tactile_handler(kind).params(sensor_ids),
+        "labels": LABEL_NAMES,
+        "objects": {o: {"split": split[o], "category": categories[o]} for o in sorted(categories)},
+        "trials": trial_rows,
+        "windows": windows,
+    }
+    check_manifest(manifest)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out_dir / MANIFEST_NAME, manifest)
+    return Dataset(out_dir, manifest)
+
+
+def check_manifest(m: dict) -> list[str]:
+    """Refuse a leaking split, an empty split, one label overall or in train; return warnings for the rest."""
+    where = {}
+    for t in m["trials"]:
+        o = t["object"]
+        if m["objects"].get(o, {}).get("split") != t["split"]:
+            raise UserError(f"leaking split: trial {t['path']} is in {t['split']}, its object {o} in "
+                            f"{m['objects'].get(o, {}).get('split')}")
+        where.setdefault(t["path"], t["split"])
+    for w in m["windows"]:
+        if where.get(w["trial"]) != w["split"] or m["objects"][w["object"]]["split"] != w["split"]:
+            raise UserError(f"leaking split: a window of {w['trial']} is in {w['split']}, its trial in "
+                            f"{where.get(w['trial'])} (rebuild the dataset)")
+    labels = Counter(w["label"] for w in m["windows"])
+    if len(labels) < 2:
+        only = LABEL_NAMES.get(next(iter(labels), None), "none")
+        raise UserError(f"the dataset holds one label only ({only}): record both stable and slip grasps")
+    warnings = []
+    for s in SPLITS:
+        ws = [w for w in m["windows"] if w["split"] == s]
+        if not ws:
+            raise UserError(f"the {s} split is empty: name its objects (--{s}-objects) or raise --{s}-frac"
+                            if s != "train" else "the train split is empty: lower --test-frac/--val-frac")
+        labs = {w["label"] for w in ws}
+        if len(labs) < 2:
+            msg = f"the {s} split holds only {LABEL_NAMES[labs.pop()]} windows"
+            if s == "train":
+                raise UserError(msg + ": a model cannot learn from one label (choose other training objects)")
+            warnings.append(msg)
+    return warnings
+
+
+# -------------------------------------------------------------------------------------------------- loading
+
+@dataclass
+class Dataset:
+    """A built dataset: its folder and manifest, with the views training and evaluation need."""
+
+    root: Path
+    manifest: dict
+
+    @property
+    def seq_len(self) -> int:
+        return int(self.manifest["seq_len"])
+
+    @property
+    def sensors(self) -> list[int]:
+        return list(self.manifest["tactile"].get("sensors", [0, 1]))
+
+    @property
+    def tactile_kind(self) -> str:
+        return self.manifest["tactile"]["kind"]
+
+    @property
+    def data_dir(self) -> Path:
+        absolute = Path(self.manifest["data"])
+        if absolute.is_dir():
+            return absolute
+        rel = (self.root / self.manifest.get("data_relative", "")).resolve()
+        if rel.is_dir():
+            return rel
+        raise UserError(f"the dataset's trial folder {absolute} is gone (move it back or rebuild the dataset)")
+
+    def windows(self, split: str | None = None) -> list[dict]:
+        return [w for w in self.manifest["windows"] if split is None or w["split"] == split]
+
+    def trials(self, split: str | None = None) -> list[dict]:
+        return [t for t in self.manifest["trials"] if split is None or t["split"] == split]
+
+    def objects(self, split: str | None = None) -> list[str]:
+        return [o for o, v in self.manifest["objects"].items() if split is None or v["split"] == split]
+
+    def warnings(self) -> list[str]:
+        return check_manifest(self.manifest)
+
+    def summary(self) -> dict:
+        """Counts per split and label balance per object and per category (what `rig dataset info` prints)."""
+        out = {"splits": {}, "objects": {}, "categories": {}}
+        for s in SPLITS:
+            ws = self.windows(s)
+            out["splits"][s] = {"objects": len(self.objects(s)), "trials": len(self.trials(s)),
+                                "windows": len(ws), "stable": sum(w["label"] == 1 for w in ws),
+                                "slip": sum(w["label"] == 0 for w in ws)}
+        for key, group in (("objects", "object"), ("categories", "category")):
+            acc = defaultdict(lambda: {"trials": 0, "stable": 0, "slip": 0, "splits": set()})
+            for t in self.trials():
+                a = acc[t[group]]
+                a["trials"] += 1
+                a["stable" if t["label"] == 1 else "slip"] += 1
+                a["splits"].add(t["split"])
+            out[key] = {k: {**v, "splits": sorted(v["splits"])} for k, v in sorted(acc.items())}
+        return out
+
+
+def load_dataset(path) -> Dataset:
+    """Read DATASET/manifest.json, check it, refuse what training cannot use."""
+    root = Path(path)
+    mpath = root / MANIFEST_NAME
+    try:
+        manifest = json.loads(mpath.read_text())
+    except FileNotFoundError:
+        raise UserError(f"dataset {root} not found (no {MANIFEST_NAME}; build it with `rig dataset build`)") \
+            from None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{mpath} is not valid JSON ({exc}); rebuild it with `rig dataset build`") from None
+    if manifest.get("format") != MANIFEST_FORMAT or manifest.get("version") != MANIFEST_VERSION:
+        raise UserError(f"{mpath} is not a rig dataset manifest of version {MANIFEST_VERSION}; rebuild it")
+    manifest["labels"] = {int(k): v for k, v in manifest.get("labels", LABEL_NAMES).items()}
+    if manifest["tactile"]["kind"] == "array":
+        try:
+            tactile_encoding.check_params(manifest["tactile"])
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+    check_manifest(manifest)
+    return Dataset(root, manifest)

@@ -1,0 +1,196 @@
+"""Evaluating a run on a dataset split, and the paper-style comparison table of several runs.
+
+Convention as in the paper: the positive class is stable (1); precision, recall and F1 are those of class 1,
+and each class's own figures are reported too. The confusion matrix has rows = true class, columns =
+predicted class, in the order slip (0), stable (1).
+"""
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+
+from rig.errors import UserError
+
+CLASS_NAMES = ["slip", "stable"]
+# The paper's Table (CNN-MSTCN, visual + tactile, its own dataset), printed under a comparison for reference.
+PAPER = {"model": "cnn-mstcn (paper)", "accuracy": 0.9696, "precision": 0.9519, "recall": 0.9900, "f1": 0.9706}
+
+
+def _ratio(a: float, b: float) -> float:
+    return float(a) / float(b) if b else 0.0
+
+
+def compute_metrics(y_true, y_pred) -> dict:
+    """Accuracy, precision/recall/F1 of stable (1), the same per class, and the 2x2 confusion matrix."""
+    y_true = [int(v) for v in y_true]
+    y_pred = [int(v) for v in y_pred]
+    if len(y_true) != len(y_pred):
+        raise ValueError("y_true and y_pred differ in length")
+    cm = [[0, 0], [0, 0]]
+    for t, p in zip(y_true, y_pred):
+        cm[t][p] += 1
+    per_class = {}
+    for c, name in enumerate(CLASS_NAMES):
+        tp = cm[c][c]
+        prec = _ratio(tp, cm[0][c] + cm[1][c])
+        rec = _ratio(tp, sum(cm[c]))
+        per_class[name] = {"precision": prec, "recall": rec, "f1": _ratio(2 * prec * rec, prec + rec),
+                           "support": sum(cm[c])}
+    pos = per_class["stable"]
+    return {"n": len(y_true), "accuracy": _ratio(cm[0][0] + cm[1][1], len(y_true)),
+            "precision": pos["precision"], "recall": pos["recall"], "f1": pos["f1"],
+            "per_class": per_class, "confusion": cm, "confusion_labels": CLASS_NAMES}
+
+
+def accuracy_by(groups: list[str], y_true, y_pred) -> dict:
+    acc = defaultdict(lambda: [0, 0])
+    for g, t, p in zip(groups, y_true, y_pred):
+        acc[g][0] += int(t) == int(p)
+        acc[g][1] += 1
+    return {g: {"accuracy": _ratio(c, n), "windows": n} for g, (c, n) in sorted(acc.items())}
+
+
+def read_run_config(run: Path) -> dict:
+    path = Path(run) / "config.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"no run at {run} (no config.json): train one with `rig train --out {run}`") from None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{path} is not valid JSON ({exc})") from None
+
+
+def _load_model(run: Path, config: dict):
+    from rig.models.checkpoint import CheckpointError, load_checkpoint
+    expect = {k: config["spec"][k] for k in ("arch", "modality") if k in config.get("spec", {})}
+    try:
+        model, spec, extra = load_checkpoint(run / "checkpoint.pt", expect=expect)
+    except CheckpointError:
+        raise
+    except Exception as exc:   # anything else from a foreign file is still the user's to fix
+        raise UserError(f"{run / 'checkpoint.pt'}: cannot be loaded ({exc})") from None
+    if spec != config["spec"]:
+        diff = sorted(k for k in spec if config["spec"].get(k) != spec[k])
+        raise UserError(f"{run / 'checkpoint.pt'} holds another architecture than {run / 'config.json'} "
+                        f"({', '.join(diff)} differ): retrain or restore the run's checkpoint")
+    return model, spec, extra
+
+
+def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=None, preprocess_id=None,
+                 device: str = "auto", progress: bool = True, write: bool = True) -> dict:
+    """Metrics of RUN's best checkpoint on DATASET's split; writes RUN/metrics.json (metrics_<split>.json for
+    another split than test) and the confusion matrix PNG."""
+    from rig.datasets import SPLITS, load_dataset
+    from rig.plots import plot_confusion
+    from rig.train import Dist, WindowBank, load_backbone, pick_device, predict, prepare_features
+
+    run = Path(run)
+    if split not in SPLITS:
+        raise UserError(f"--split must be one of {', '.join(SPLITS)}")
+    config = read_run_config(run)
+    model, spec, extra = _load_model(run, config)
+    ds = load_dataset(dataset)
+    if spec["modality"] != "visual":
+        if len(ds.sensors) != spec["n_sensors"]:
+            raise UserError(f"the run was trained on {spec['n_sensors']} tactile sensor(s), dataset {ds.root} "
+                            f"has {len(ds.sensors)}: build it with --sensors {spec['n_sensors']}")
+        trained = {k: v for k, v in (extra.get("tactile") or {}).items() if k != "sensors"}
+        here = {k: v for k, v in ds.manifest["tactile"].items() if k != "sensors"}
+        if trained and trained != here:
+            raise UserError(f"dataset {ds.root} encodes tactile data differently from the run's training data")
+    ctx = Dist(device=pick_device(device))
+    cache = None
+    if spec["modality"] != "tactile":
+        info = config.get("backbone") or {}
+        if backbone is None:
+            if not info.get("name"):
+                raise UserError(f"{run / 'config.json'} does not record its backbone; retrain the run")
+            weights = info.get("weights")
+            backbone = load_backbone(info["name"], None if weights in (None, "random") else weights)
+        if info and (backbone.name, backbone.weights_id) != (info.get("name"), info.get("weights_id")):
+            raise UserError(f"the run used backbone {info.get('name')} weights {info.get('weights_id')}, "
+                            f"this one is {backbone.name} {backbone.weights_id}: pass the run's weights file")
+        cache = prepare_features(ds, backbone, ctx, progress=progress, preprocess=preprocess,
+                                 preprocess_id=preprocess_id, splits=(split,))
+    bank = WindowBank(ds, split, cache, spec["modality"] != "visual")
+    model.to(ctx.device)
+    probs, loss = predict(model, bank, ctx.device)
+    y_pred = probs.argmax(1).tolist()
+    y_true = bank.labels.tolist()
+    m = compute_metrics(y_true, y_pred)
+    m.update({"split": split, "dataset": str(Path(ds.root).resolve()), "loss": loss,
+              "per_object": accuracy_by(bank.objects, y_true, y_pred),
+              "per_category": accuracy_by(bank.categories, y_true, y_pred),
+              "checkpoint_epoch": extra.get("epoch"), "val_acc": extra.get("val_acc"),
+              "model": spec["arch"], "modality": spec["modality"],
+              "backbone": (config.get("backbone") or {}).get("name")})
+    if write:
+        name = "metrics.json" if split == "test" else f"metrics_{split}.json"
+        tmp = run / (name + ".partial")
+        tmp.write_text(json.dumps(m, indent=2) + "\n")
+        tmp.replace(run / name)
+        plot_confusion(m["confusion"], CLASS_NAMES, run / ("confusion.png" if split == "test" else
+                                                          f"confusion_{split}.png"),
+                       title=f"{spec['arch']} / {spec['modality']} ({split})")
+    return m
+
+
+def format_metrics(m: dict) -> str:
+    cm = m["confusion"]
+    lines = [f"{m['model']} / {m['modality']} on {m['split']} ({m['n']} windows): accuracy {100 * m['accuracy']:.2f} %,"
+             f" precision {100 * m['precision']:.2f} %, recall {100 * m['recall']:.2f} %, F1 {100 * m['f1']:.2f} %"
+             f" (positive class stable)",
+             "per class:" + "".join(f"  {c}: P {100 * v['precision']:.1f} R {100 * v['recall']:.1f} "
+                                    f"F1 {100 * v['f1']:.1f} (n={v['support']})" for c, v in m["per_class"].items()),
+             "confusion (rows true, columns predicted):",
+             f"{'':>8} {'slip':>7} {'stable':>7}",
+             f"{'slip':>8} {cm[0][0]:>7} {cm[0][1]:>7}",
+             f"{'stable':>8} {cm[1][0]:>7} {cm[1][1]:>7}",
+             "accuracy per object: " + ", ".join(f"{o} {100 * v['accuracy']:.1f} %" for o, v in m["per_object"].items()),
+             "accuracy per category: " + ", ".join(f"{c} {100 * v['accuracy']:.1f} %"
+                                                   for c, v in m["per_category"].items())]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------- comparison
+
+def compare_runs(runs: list) -> list[dict]:
+    """One row per run: model, modality, backbone, kernels and the test metrics of its metrics.json."""
+    rows = []
+    for run in runs:
+        run = Path(run)
+        config = read_run_config(run)
+        try:
+            m = json.loads((run / "metrics.json").read_text())
+        except FileNotFoundError:
+            raise UserError(f"{run} has no metrics.json: run `rig evaluate --run {run} --dataset DATASET` first") \
+                from None
+        spec = config["spec"]
+        bb = config.get("backbone")
+        if spec["arch"] == "cnn-lstm":
+            kernels = "-"
+        else:
+            kernels = ",".join(map(str, spec["visual_kernels"]))
+            if spec["modality"] == "both":
+                kernels += "/" + ",".join(map(str, spec["fusion_kernels"]))
+        rows.append({"run": run.name, "model": spec["arch"], "modality": spec["modality"],
+                     "backbone": "-" if not bb else bb["name"] + ("" if bb.get("pretrained") else " (random)"),
+                     "kernels": kernels, "accuracy": m["accuracy"], "precision": m["precision"],
+                     "recall": m["recall"], "f1": m["f1"], "n": m["n"]})
+    return rows
+
+
+def format_table(rows: list[dict], paper: bool = True) -> str:
+    head = ["run", "model", "modality", "backbone", "kernels", "accuracy", "precision", "recall", "F1"]
+    body = [[r["run"], r["model"], r["modality"], r["backbone"], r["kernels"],
+             *(f"{100 * r[k]:.2f}" for k in ("accuracy", "precision", "recall", "f1"))] for r in rows]
+    if paper:
+        body.append(["(paper)", "cnn-mstcn", "both", "resnet34", "5,5/3,3",
+                     *(f"{100 * PAPER[k]:.2f}" for k in ("accuracy", "precision", "recall", "f1"))])
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
+    fmt = lambda cells: "  ".join(str(c).ljust(w) if i < 5 else str(c).rjust(w)  # noqa: E731
+                                  for i, (c, w) in enumerate(zip(cells, widths)))
+    lines = [fmt(head), "  ".join("-" * w for w in widths)] + [fmt(b) for b in body]
+    return "\n".join(lines) + "\n(percent, on each run's test split; positive class = stable)"

@@ -1,0 +1,209 @@
+"""The feature cache: frozen-backbone features computed once per frame and kept on disk.
+
+Why: the backbone is frozen, so its output for a frame never changes; computing it once turns an epoch from
+13 backbone passes per window (~2 windows/s on this CPU with ResNet34) into a table lookup. The cache is keyed
+by everything the features depend on: backbone name, weights id (hash of the weights file, "package" or
+"random"), preprocessing id, trial path and frame index.
+
+```
+DATASET/cache/<name>__<weights_id>__<preprocess_id>[__<source>]/
+    key.json                          the key in full (backbone, weights_id, preprocess_id, feature_dim)
+    <object>__<trial>.npz             frames int32 (K,), features float32 (K, D): one row per frame
+```
+
+Each trial file is written atomically (temporary name, then rename), so an interrupted build leaves only
+complete files and the next build resumes with the trials still missing. Under torchrun every rank computes a
+disjoint share of the missing trials; the files are distinct, so the ranks never write the same path.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+CACHE_DIR = "cache"
+# Which frames of a trial go through the backbone: the colour camera, or optical tactile frames (a GelSight;
+# Trial.tactile_image), each with its own cache key.
+IMAGE_SOURCES = {"color": "image", "tactile_color": "tactile_image"}
+
+
+def _safe(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", str(text))
+
+
+def auto_threads() -> int:
+    """Threads for the backbone: torch's default on an idle machine, 1 when the CPUs are already busy.
+
+    Measured on the shared 2-core box: ResNet18 per frame 160 ms with 1 thread vs 260-540 ms with 2 while other
+    processes held the cores (intra-op threads spin waiting for each other); idle, 2 threads are faster."""
+    n = torch.get_num_threads()
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return n
+    cores = os.cpu_count() or 1
+    return max(1, min(n, int(cores - load + 0.5)))
+
+
+def default_preprocess():
+    from rig.models.backbones import PREPROCESS_ID, imagenet_preprocess
+    return imagenet_preprocess, PREPROCESS_ID
+
+
+class FeatureCache:
+    """Per-frame features of one backbone for the trials of one dataset."""
+
+    def __init__(self, dataset_root: Path | str, backbone, data_dir: Path | str,
+                 preprocess: Callable | None = None, preprocess_id: str | None = None,
+                 device: str | torch.device = "cpu", source: str = "color"):
+        if source not in IMAGE_SOURCES:
+            raise ValueError(f"unknown image source {source!r} ({', '.join(IMAGE_SOURCES)})")
+        self.source = source
+        self.backbone = backbone
+        self.data_dir = Path(data_dir)
+        if preprocess is None:
+            preprocess, default_id = default_preprocess()
+            preprocess_id = preprocess_id or default_id
+        if preprocess_id is None:
+            raise ValueError("a custom preprocess needs a preprocess_id (it is part of the cache key)")
+        self.preprocess = preprocess
+        self.preprocess_id = preprocess_id
+        self.device = torch.device(device)
+        parts = (backbone.name, backbone.weights_id, preprocess_id) + (() if source == "color" else (source,))
+        self.key = "__".join(_safe(p) for p in parts)
+        self.dir = Path(dataset_root) / CACHE_DIR / self.key
+
+    # -- paths -------------------------------------------------------------------------------------------
+    def path_for(self, trial_rel: str) -> Path:
+        return self.dir / (_safe(trial_rel.replace("/", "__")) + ".npz")
+
+    def key_info(self) -> dict:
+        return {"backbone": self.backbone.name, "weights_id": self.backbone.weights_id,
+                "preprocess_id": self.preprocess_id, "feature_dim": int(self.backbone.feature_dim),
+                "pretrained": bool(getattr(self.backbone, "pretrained", False)), "source": self.source}
+
+    # -- reading -----------------------------------------------------------------------------------------
+    def _read(self, trial_rel: str) -> tuple[np.ndarray, np.ndarray] | None:
+        path = self.path_for(trial_rel)
+        if not path.exists():
+            return None
+        try:
+            with np.load(path) as z:
+                return z["frames"].astype(np.int64), z["features"].astype(np.float32, copy=False)
+        except (OSError, ValueError, KeyError):
+            return None     # a torn or foreign file: recompute it
+
+    def missing(self, needs: dict[str, list[int]]) -> dict[str, list[int]]:
+        """Of trial -> frames needed, the frames not in the cache yet (per trial)."""
+        out = {}
+        for rel, frames in needs.items():
+            got = self._read(rel)
+            have = set() if got is None else set(got[0].tolist())
+            miss = [f for f in frames if f not in have]
+            if miss:
+                out[rel] = miss
+        return out
+
+    def load(self, trial_rel: str, frames: list[int]) -> np.ndarray:
+        """float32 (len(frames), D) for the given frames of a trial (all must be cached)."""
+        got = self._read(trial_rel)
+        if got is None:
+            raise KeyError(f"{trial_rel}: not in the feature cache {self.dir}")
+        index = {int(f): i for i, f in enumerate(got[0])}
+        try:
+            rows = [index[int(f)] for f in frames]
+        except KeyError as exc:
+            raise KeyError(f"{trial_rel}: frame {exc.args[0]} not in the feature cache {self.dir}") from None
+        return got[1][rows]
+
+    # -- building ----------------------------------------------------------------------------------------
+    def build(self, needs: dict[str, list[int]], batch_size: int = 32, progress: bool = True,
+              rank: int = 0, world_size: int = 1, threads: int = 0) -> int:
+        """Compute every missing frame of `needs` (trial -> frames) in batches; returns frames computed here.
+
+        With world_size > 1 this rank takes every world_size-th trial of `needs` (sorted). threads 0 = auto."""
+        # Shard on the full list, not on what is missing: ranks look at the cache at different moments.
+        share = {rel: needs[rel] for rel in sorted(needs)[rank::world_size]}
+        todo = self.missing(share)
+        mine = sorted(todo)
+        total = sum(len(todo[r]) for r in mine)
+        if not mine:
+            return 0
+        self.dir.mkdir(parents=True, exist_ok=True)
+        key_path = self.dir / "key.json"
+        if not key_path.exists():
+            tmp = key_path.with_name(f"key.json.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(self.key_info(), indent=2) + "\n")
+            os.replace(tmp, key_path)
+        self.backbone.to(self.device).eval()
+        prev_threads = torch.get_num_threads()
+        if self.device.type == "cpu":
+            torch.set_num_threads(threads or auto_threads())
+        try:
+            self._compute(todo, mine, total, batch_size, progress, rank)
+        finally:
+            torch.set_num_threads(prev_threads)
+        return total
+
+    def _compute(self, todo, mine, total, batch_size, progress, rank) -> None:
+        from protocols.trial_files import read_trial
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=f"features {self.backbone.name}", unit="frame", file=sys.stderr,
+                   disable=not progress or rank != 0, dynamic_ncols=True)   # rank 0 shows its share
+        pending: dict[str, list[tuple[int, np.ndarray]]] = {}
+        batch: list[tuple[str, int, torch.Tensor]] = []
+
+        def flush():
+            if not batch:
+                return
+            x = torch.cat([b[2] for b in batch]).to(self.device)
+            with torch.no_grad():
+                feats = self.backbone(x).float().cpu().numpy()
+            for (rel, frame, _), f in zip(batch, feats):
+                pending[rel].append((frame, f))
+            bar.update(len(batch))
+            batch.clear()
+
+        for rel in mine:
+            trial = read_trial(self.data_dir / rel)
+            load_image = getattr(trial, IMAGE_SOURCES[self.source])
+            pending[rel] = []
+            for frame in todo[rel]:
+                batch.append((rel, frame, self.preprocess(load_image(frame)[None])))
+                if len(batch) >= batch_size:
+                    flush()
+            flush()
+            self._write(rel, pending.pop(rel))
+        bar.close()
+
+    def _write(self, rel: str, rows: list[tuple[int, np.ndarray]]) -> None:
+        old = self._read(rel)
+        frames = [r[0] for r in rows]
+        feats = [r[1] for r in rows]
+        if old is not None:
+            keep = [i for i, f in enumerate(old[0]) if int(f) not in set(frames)]
+            frames = [int(old[0][i]) for i in keep] + frames
+            feats = [old[1][i] for i in keep] + feats
+        order = np.argsort(frames)
+        path = self.path_for(rel)
+        tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
+        np.savez(tmp, frames=np.asarray(frames, dtype=np.int32)[order],
+                 features=np.stack(feats).astype(np.float32)[order])
+        os.replace(tmp, path)
+
+
+def window_needs(dataset, splits=None) -> dict[str, list[int]]:
+    """trial -> the frames its windows use (the valid range), for the given splits (all when None)."""
+    needs = {}
+    for t in dataset.trials():
+        if splits is None or t["split"] in splits:
+            first, last = t["valid_frames"]
+            needs[t["path"]] = list(range(first, last + 1))
+    return needs
