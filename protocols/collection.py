@@ -1,0 +1,242 @@
+"""A collection session for one object: one grasp-lift trial per preset width, resumable.
+
+* Widths: protocols.widths.schedule around the registry's critical width (or an explicit list), run in a
+  shuffled order fixed by `seed` (the same seed gives the same plan, which is what makes resume possible).
+* Labels: the paper's rule from the schedule (stable iff commanded opening <= critical width, label_source
+  "width-schedule"); the evidence label is recorded beside it and a disagreement is flagged.
+* Sync limits: a trial out of limits is kept (flagged in meta "flags") and its width re-queued as a new trial
+  at the end of the plan, at most [recording] max_requeues times per planned width.
+* Manifest: DATA/<object>/session.json (atomic writes) holds the plan and what is done. The trial folders
+  are the truth: a trial is done iff its final folder exists (TrialWriter renames it into place only when
+  complete), so a crash between a commit and the manifest update loses nothing.
+* Resume: re-reads the manifest, skips every done trial without opening it for writing (completed trials stay
+  byte-identical), redoes an interrupted one (its `.partial` folder is replaced), and carries on.
+"""
+from __future__ import annotations
+
+import json
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from protocols.grasp_lift import run_grasp_lift
+from protocols.hooks import Hooks, NullHooks, Progress, ProtocolError
+from protocols.registry import ObjectInfo
+from protocols.sync_report import session_report
+from protocols.trial_files import atomic_write_json, read_trial, trial_name
+from protocols.widths import check_range, label_for, schedule, split_counts
+
+MANIFEST = "session.json"
+MANIFEST_VERSION = 1
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def plan_widths(cfg: dict, object_info: ObjectInfo, trials: int | None = None,
+                widths: list[float] | None = None) -> tuple[list[float], str]:
+    """The widths to collect, and where they came from ("schedule" or "override")."""
+    top = cfg["gripper"]["max_opening_mm"]
+    if widths:
+        return [check_range(float(w), top) for w in widths], "override"
+    p = cfg["protocol"]
+    n = int(trials if trials is not None else p["trials"])
+    if n < 1:
+        raise ProtocolError(f"--trials must be at least 1 (got {n})")
+    n_stable, n_slip = split_counts(n, p["trials"], p["stable_trials"])
+    tol = float(object_info.calibration.get("tolerance", 0.5)) if object_info.calibration else 0.5
+    return schedule(object_info.critical_width_mm, n_stable, n_slip, tol, top, object_info.width_mm), "schedule"
+
+
+def _root(plan: list[dict], entry: dict) -> str:
+    by_name = {e["trial"]: e for e in plan}
+    while entry.get("requeue_of"):
+        entry = by_name[entry["requeue_of"]]
+    return entry["trial"]
+
+
+def _labeler(width: float, critical: float):
+    def label(meta: dict) -> dict:
+        sched = label_for(width, critical)
+        ev = meta["evidence"].get("label")
+        flags = []
+        if ev is None:
+            flags.append("no evidence label")
+        elif ev != sched:
+            flags.append(f"evidence disagrees: schedule says {'stable' if sched else 'slip'}, evidence says "
+                         f"{'stable' if ev else 'slip'} ({meta['evidence'].get('label_cue')})")
+        return {"label": sched, "label_source": "width-schedule", "evidence_label": ev,
+                "critical_width_mm": critical, "flags": flags}
+    return label
+
+
+class Session:
+    """The manifest of one object's collection (DATA/<object>/session.json)."""
+
+    def __init__(self, obj_dir: Path, data: dict):
+        self.obj_dir = obj_dir
+        self.data = data
+
+    @property
+    def path(self) -> Path:
+        return self.obj_dir / MANIFEST
+
+    @property
+    def plan(self) -> list[dict]:
+        return self.data["plan"]
+
+    def save(self) -> None:
+        self.data["updated_at"] = _now()
+        atomic_write_json(self.path, self.data)
+
+    def is_done(self, entry: dict) -> bool:
+        return (self.obj_dir / entry["trial"] / "meta.json").exists()
+
+    def requeues_of(self, root: str) -> int:
+        return sum(1 for e in self.plan if e.get("requeue_of") and _root(self.plan, e) == root)
+
+    def maybe_requeue(self, entry: dict, meta: dict, max_requeues: int) -> dict | None:
+        """Append a new trial for an out-of-limits one (idempotent: never twice for the same trial)."""
+        if meta.get("sync", {}).get("verdict", "ok") == "ok":
+            return None
+        if any(e.get("requeue_of") == entry["trial"] for e in self.plan):
+            return None
+        root = _root(self.plan, entry)
+        if self.requeues_of(root) >= max_requeues:
+            return None
+        new = {"trial": trial_name(len(self.plan)), "width_mm": entry["width_mm"], "label": entry["label"],
+               "requeue_of": entry["trial"]}
+        self.plan.append(new)
+        return new
+
+
+def open_session(obj_dir: Path, object_info: ObjectInfo, widths: list[float], source: str, seed: int,
+                 resume: bool, explicit_widths: bool) -> Session:
+    path = obj_dir / MANIFEST
+    existing_trials = sorted(p.name for p in obj_dir.glob("trial_*")) if obj_dir.is_dir() else []
+    if path.exists():
+        if not resume:
+            raise ProtocolError(f"{obj_dir} already holds a collection ({MANIFEST}); pass --resume to continue it, "
+                                f"or collect into another --data folder")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ProtocolError(f"{path} is not valid JSON ({exc}); it cannot be resumed") from None
+        if data.get("object") != object_info.name:
+            raise ProtocolError(f"{path} belongs to object {data.get('object')!r}, not {object_info.name!r}")
+        planned = sorted(e["width_mm"] for e in data["plan"] if not e.get("requeue_of"))
+        if explicit_widths and planned != sorted(round(w, 4) for w in widths):
+            raise ProtocolError(f"--widths differ from the interrupted collection in {path}; resume without "
+                                f"--widths, or collect into another --data folder")
+        if data.get("critical_width_mm") != object_info.critical_width_mm:
+            raise ProtocolError(f"the critical width of '{object_info.name}' changed since the collection in "
+                                f"{obj_dir} started ({data.get('critical_width_mm')} -> "
+                                f"{object_info.critical_width_mm} mm); collect into another --data folder")
+        return Session(obj_dir, data)
+    if existing_trials:
+        raise ProtocolError(f"{obj_dir} holds trials but no {MANIFEST}; move them away or collect into another "
+                            f"--data folder")
+    order = np.random.default_rng(seed).permutation(len(widths))
+    crit = object_info.critical_width_mm
+    plan = [{"trial": trial_name(i), "width_mm": round(float(widths[j]), 4),
+             "label": label_for(float(widths[j]), crit), "requeue_of": None} for i, j in enumerate(order)]
+    data = {"manifest_version": MANIFEST_VERSION, "object": object_info.name, "created_at": _now(),
+            "updated_at": _now(), "seed": int(seed), "critical_width_mm": crit, "widths_source": source,
+            "plan": plan, "status": "running"}
+    obj_dir.mkdir(parents=True, exist_ok=True)
+    s = Session(obj_dir, data)
+    s.save()
+    return s
+
+
+def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: ObjectInfo, hooks: Hooks | None = None,
+                   trials: int | None = None, widths: list[float] | None = None, resume: bool = False,
+                   progress: Callable[[Progress], None] | None = None, seed: int | None = None) -> dict:
+    """Collect (or resume) one object's trials; returns the summary (see `summarize`).
+
+    Raises ProtocolError when the object has no critical width, the widths are out of range, or the data
+    folder holds a different/unfinished collection; device errors and Ctrl-C propagate after the trial in
+    progress was stopped and marked incomplete (resume with resume=True)."""
+    if object_info.critical_width_mm is None:
+        raise ProtocolError(f"object '{object_info.name}' has no critical width in "
+                            f"{Path(data_dir) / 'objects.toml'}: run `rig calibrate-critical-width --object "
+                            f"{object_info.name}` first")
+    hooks = hooks or NullHooks()
+    seed = int(cfg["sim"]["seed"] if seed is None else seed)
+    planned, source = plan_widths(cfg, object_info, trials, widths)
+    obj_dir = Path(data_dir) / object_info.name
+    session = open_session(obj_dir, object_info, planned, source, seed, resume, explicit_widths=bool(widths))
+    max_requeues = int(cfg["recording"]["max_requeues"])
+    crit = float(object_info.critical_width_mm)
+
+    i = 0
+    while i < len(session.plan):
+        entry = session.plan[i]
+        if session.is_done(entry):
+            # Reconcile a crash between commit and manifest update (read only: the folder is never touched).
+            meta = read_trial(obj_dir / entry["trial"]).meta
+            if session.maybe_requeue(entry, meta, max_requeues):
+                session.save()
+            i += 1
+            continue
+        total = len(session.plan)
+        if progress:
+            progress(Progress("trial_start", "collect", i, total, trial=entry["trial"], width_mm=entry["width_mm"]))
+        on_phase = (lambda ph, i=i, e=entry: progress(Progress("phase", "collect", i, len(session.plan),
+                                                               trial=e["trial"], phase=ph,
+                                                               width_mm=e["width_mm"]))) if progress else None
+        extra = {"session": {"seed": seed, "index": i, "requeue_of": entry.get("requeue_of"),
+                             "widths_source": session.data.get("widths_source")}}
+        res = run_grasp_lift(devices, cfg, object_info.name, object_info.width_mm, entry["width_mm"],
+                             obj_dir / entry["trial"], entry["trial"], hooks,
+                             labeler=_labeler(entry["width_mm"], crit), extra_meta=extra, on_phase=on_phase)
+        new = session.maybe_requeue(entry, res.meta, max_requeues)
+        session.save()
+        if progress:
+            msg = ("stable" if res.meta["label"] == 1 else "slip") + (f", re-queued as {new['trial']}" if new else "")
+            progress(Progress("trial_end", "collect", i, len(session.plan), trial=entry["trial"],
+                              width_mm=entry["width_mm"], message=msg))
+        i += 1
+    session.data["status"] = "complete"
+    session.save()
+    return summarize(obj_dir, session.plan, cfg)
+
+
+def summarize(obj_dir: Path, plan: list[dict], cfg: dict) -> dict:
+    """What the CLI prints: per-trial rows, label counts, flagged trials, drops, tactile age."""
+    rows, reports = [], []
+    requeued_from = {e["requeue_of"] for e in plan if e.get("requeue_of")}
+    for e in plan:
+        path = obj_dir / e["trial"]
+        if not (path / "meta.json").exists():
+            rows.append({"trial": e["trial"], "width_mm": e["width_mm"], "status": "missing"})
+            continue
+        m = read_trial(path).meta
+        sync = m.get("sync", {})
+        reports.append(sync)
+        rows.append({"trial": e["trial"], "width_mm": m["commanded_width_mm"], "label": m["label"],
+                     "evidence_label": m.get("evidence_label"), "flags": m.get("flags", []),
+                     "verdict": sync.get("verdict"), "dropped": sync.get("dropped"),
+                     "tactile_age_ms_p95": sync.get("tactile_age_ms_p95"),
+                     "image_displacement_mm": m.get("evidence", {}).get("image_displacement_mm"),
+                     "requeued": e["trial"] in requeued_from, "status": "done"})
+    done = [r for r in rows if r["status"] == "done"]
+    usable = [r for r in done if r["verdict"] == "ok"]
+    return {
+        "object": obj_dir.name,
+        "path": str(obj_dir),
+        "trials": rows,
+        "complete": len(done),
+        "planned": len(plan),
+        "usable": len(usable),
+        "labels": {"stable": sum(1 for r in usable if r["label"] == 1),
+                   "slip": sum(1 for r in usable if r["label"] == 0)},
+        "flagged": [r["trial"] for r in done if r["flags"]],
+        "disagreements": [r["trial"] for r in done if any(f.startswith("evidence disagrees") for f in r["flags"])],
+        "requeued": sorted(requeued_from),
+        "missing": [r["trial"] for r in rows if r["status"] == "missing"],
+        "sync": session_report(reports, cfg["recording"]),
+    }

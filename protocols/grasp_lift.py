@@ -1,0 +1,348 @@
+"""One grasp-lift trial, the paper's protocol, on any rig that implements the drivers.types interfaces.
+
+    place (hook) -> gripper open to width + open_margin (capped at max opening) -> approach pose (grasp pose
+    + approach height) -> descend to the grasp pose -> tactile baseline -> START acquisition -> "pre"
+    (pre_roll_s) -> "close": gripper to the commanded opening -> "settle" (settle_s) -> "lift": move_z(+lift_mm)
+    without waiting, polled so a hook's "stop" can end it -> "hold" (hold_s) -> STOP acquisition -> lower
+    lift_mm -> release -> back to the approach pose -> evidence, label, commit.
+
+Safety: every motion has a timeout (distance / speed + speed / acceleration + motion_margin_s); every target is
+checked against the [safety] workspace before it is commanded. Any exception on the way (ArmError, a camera
+or tactile failure, KeyboardInterrupt, a hook raising) stops the arm first, then the trial's `.partial`
+folder is marked INCOMPLETE (never committed) and the exception is re-raised.
+
+Hook frames are served from this thread while it polls (every 10 ms of rig time), so a slow monitor can
+delay our reaction, never the recording (see recorder.Subscription).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from drivers.errors import ArmTimeout, DeviceError
+from drivers.types import RigDevices
+from protocols.evidence import compute_evidence
+from protocols.hooks import Hooks, NullHooks, ProtocolError, TrialContext
+from protocols.recorder import GRAY_SCALE, Recorder, Recording
+from protocols.trial_files import TrialWriter
+from protocols.widths import check_range
+
+POLL_S = 0.01
+REGRASP_STEP_MM = 2.0          # a hook's "regrasp" closes the gripper this much further
+PROTECTED_META_KEYS = ("object", "trial", "backend", "commanded_width_mm", "critical_width_mm", "label",
+                       "label_source", "evidence", "valid_frames", "tactile_baseline", "sync", "devices",
+                       "config", "started_at", "software_version", "flags", "format_version")
+
+
+@dataclass
+class TrialResult:
+    path: Path
+    meta: dict
+    recording: Recording
+
+
+def software_version() -> str:
+    try:
+        return metadata.version("rig")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def motion_timeout(distance_mm: float, speed_mm_s: float, acc_mm_s2: float, margin_s: float) -> float:
+    """Expected duration of a trapezoidal move plus a margin: the bound on every wait for a motion."""
+    return abs(distance_mm) / max(speed_mm_s, 1e-3) + speed_mm_s / max(acc_mm_s2, 1e-3) + margin_s
+
+
+def check_width(width_mm: float, cfg: dict) -> float:
+    return check_range(width_mm, cfg["gripper"]["max_opening_mm"])
+
+
+def check_pose(pose, cfg: dict, what: str) -> tuple:
+    lo, hi = cfg["safety"]["workspace_min"], cfg["safety"]["workspace_max"]
+    for axis, v, a, b in zip("xyz", pose[:3], lo, hi):
+        if not a <= v <= b:
+            raise ProtocolError(f"{what}: {axis} = {v:.1f} mm lies outside the safety workspace [{a:g}, {b:g}] "
+                                f"([safety] in the config)")
+    return tuple(float(v) for v in pose)
+
+
+def valid_frame_range(phases: list[str], n_min: int) -> tuple[list[int], bool]:
+    """[first, last] of the lift segment, extended back into close/settle (then forward into hold) to reach
+    `n_min` frames; the bool says whether `n_min` was reached at all."""
+    n = len(phases)
+    lift = [i for i, p in enumerate(phases) if p == "lift"]
+    if lift:
+        first, last = lift[0], lift[-1]
+    else:
+        after = [i for i, p in enumerate(phases) if p in ("settle", "hold")]
+        first = last = after[-1] if after else max(n - 1, 0)
+    if last - first + 1 < n_min:
+        first = max(0, last - n_min + 1)
+    if last - first + 1 < n_min:
+        last = min(n - 1, first + n_min - 1)
+    return [int(first), int(last)], (last - first + 1) >= n_min
+
+
+class _Trial:
+    """State of one run; methods are the protocol's steps."""
+
+    def __init__(self, devices: RigDevices, cfg: dict, hooks: Hooks, ctx: TrialContext,
+                 on_phase: Callable[[str], None] | None):
+        self.d = devices
+        self.cfg = cfg
+        self.p = cfg["protocol"]
+        self.hooks = hooks
+        self.ctx = ctx
+        self.on_phase = on_phase
+        self.rec: Recorder | None = None
+        self.sub = None
+        self.stopped_by_hook = False
+
+    def phase(self, name: str) -> None:
+        self.ctx.phase = name
+        if self.rec is not None and self.rec.started:
+            self.rec.set_phase(name)
+        if self.on_phase is not None:
+            self.on_phase(name)
+
+    def event(self, what: str) -> None:
+        self.ctx.events.append([round(self.d.clock.now(), 4), what])
+
+    # -- motions -------------------------------------------------------------------------------------------
+    def move_to(self, pose, speed, acc) -> None:
+        here = self.d.arm.pose()
+        dist = float(np.linalg.norm(np.subtract(pose[:3], here[:3])))
+        self.d.arm.move_to(pose, speed, acc, timeout_s=motion_timeout(dist, speed, acc, self.p["motion_margin_s"]))
+
+    def gripper(self, opening: float, wait: bool = True) -> None:
+        self.d.arm.set_gripper_mm(opening, wait=wait, timeout_s=self.cfg["gripper"]["timeout_s"],
+                                  speed=self.p["close_speed"])
+
+    # -- polling with hooks --------------------------------------------------------------------------------
+    def serve(self) -> str | None:
+        """Hand queued frames to the hooks; check devices; return the first action."""
+        if self.rec is not None:
+            self.rec.check()
+        self.d.arm.check_fault()
+        action = None
+        if self.sub is not None:
+            for item in self.sub.drain():
+                a = self.hooks.on_frame(self.ctx, item.row)
+                if a is not None and action is None:
+                    action = a
+        if action == "regrasp":
+            target = max(0.0, self.d.arm.gripper_mm() - REGRASP_STEP_MM)
+            self.event(f"hook regrasp -> {target:.2f} mm")
+            self.gripper(target, wait=False)
+            action = None
+        return action
+
+    def dwell(self, seconds: float) -> None:
+        clock = self.d.clock
+        t_end = clock.now() + seconds
+        while clock.now() < t_end:
+            if self.serve() == "stop":
+                self.hook_stop()
+            clock.sleep(min(POLL_S, max(0.0, t_end - clock.now())))
+
+    def hook_stop(self) -> None:
+        if not self.stopped_by_hook:
+            self.d.arm.stop()
+            self.stopped_by_hook = True
+            self.event(f"hook stop during {self.ctx.phase}")
+
+    def close_gripper(self, width: float) -> None:
+        """Close without blocking the hooks; done when the fingers reach the target or stall (no motion for
+        0.1 s after having moved), bounded by [gripper] timeout_s."""
+        clock = self.d.clock
+        g0 = self.d.arm.gripper_mm()
+        self.gripper(width, wait=False)
+        t0 = clock.now()
+        deadline = t0 + self.cfg["gripper"]["timeout_s"]
+        last_g, last_change = g0, t0
+        while True:
+            if self.serve() == "stop":
+                self.hook_stop()
+                return
+            g = self.d.arm.gripper_mm()
+            now = clock.now()
+            if abs(g - last_g) > 0.05:
+                last_g, last_change = g, now
+            if abs(g - width) < 0.2 or (abs(g - g0) > 0.5 and now - last_change > 0.1):
+                return
+            if now > deadline:
+                self.d.arm.stop()
+                raise ArmTimeout(f"gripper did not reach {width:.1f} mm within {self.cfg['gripper']['timeout_s']:g} s "
+                                 f"(at {g:.1f} mm); arm stopped. Check the gripper and [gripper] timeout_s")
+            clock.sleep(POLL_S)
+
+    def lift(self, dz: float) -> None:
+        arm, clock = self.d.arm, self.d.clock
+        speed, acc = self.p["lift_speed_mm_s"], self.p["lift_acc_mm_s2"]
+        z0 = arm.pose()[2]
+        target = z0 + dz
+        timeout = motion_timeout(dz, speed, acc, self.p["motion_margin_s"])
+        arm.move_z(dz, speed, acc, timeout_s=timeout, wait=False)
+        t0 = clock.now()
+        while True:
+            if self.serve() == "stop":
+                self.hook_stop()
+                return
+            z = arm.pose()[2]
+            if abs(z - target) < 0.3:
+                break
+            if clock.now() - t0 > timeout:
+                arm.stop()
+                raise ArmTimeout(f"lift did not reach z = {target:.1f} mm within {timeout:.1f} s (at {z:.1f} mm); "
+                                 f"arm stopped")
+            clock.sleep(POLL_S)
+        arm.wait_motion(timeout_s=max(0.5, timeout - (clock.now() - t0)))
+
+
+def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_width_mm: float, width_mm: float,
+                   out_dir: Path | str, trial_label: str, hooks: Hooks | None = None, *,
+                   labeler: Callable[[dict], dict] | None = None, extra_meta: dict | None = None,
+                   on_phase: Callable[[str], None] | None = None, writer_factory=TrialWriter) -> TrialResult:
+    """Run one trial and commit it to `out_dir` (e.g. DATA/obj/trial_003).
+
+    `labeler(meta) -> dict` gets the measured meta (evidence included) and returns the keys that decide the
+    label: label, label_source, and optionally flags (a list, appended) and anything else; it runs before the
+    commit so a trial never exists on disk without its label. `extra_meta` is merged first (e.g.
+    critical_width_mm, session info). Raises ProtocolError for bad input before anything moves.
+    """
+    hooks = hooks or NullHooks()
+    p, g = cfg["protocol"], cfg["gripper"]
+    width_mm = check_width(width_mm, cfg)
+    grasp = check_pose(p["grasp_pose"], cfg, "[protocol] grasp_pose")
+    approach = check_pose((grasp[0], grasp[1], grasp[2] + p["approach_height_mm"], *grasp[3:]), cfg,
+                          "approach pose")
+    check_pose((grasp[0], grasp[1], grasp[2] + p["lift_mm"], *grasp[3:]), cfg, "top of the lift")
+    open_w = min(object_width_mm + p["open_margin_mm"], g["max_opening_mm"])
+    open_w = max(open_w, width_mm)
+
+    writer = writer_factory(Path(out_dir))            # fails here (unwritable, exists) before anything moves
+    ctx = TrialContext(object=object_name, trial_label=trial_label, commanded_width_mm=width_mm,
+                       backend=devices.backend)
+    t = _Trial(devices, cfg, hooks, ctx, on_phase)
+    started_at = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    arm = devices.arm
+    recording: Recording | None = None
+    try:
+        t.phase("place")
+        hooks.place_object(object_name, trial_label)
+        t.phase("approach")
+        t.gripper(open_w, wait=True)
+        t.move_to(approach, p["move_speed_mm_s"], p["move_acc_mm_s2"])
+        t.phase("descend")
+        t.move_to(grasp, p["move_speed_mm_s"], p["move_acc_mm_s2"])
+        t.phase("baseline")
+        baseline = devices.tactile.record_baseline(cfg["tactile"]["baseline_s"])
+        z_grasp = arm.pose()[2]
+
+        t.rec = Recorder(devices, cfg, writer)
+        ctx.recorder = t.rec
+        t.sub = t.rec.subscribe(maxsize=16)
+        hooks.on_trial_start(ctx)
+        t.rec.start("pre")
+        t.phase("pre")
+        t.dwell(p["pre_roll_s"])
+        if not t.stopped_by_hook:
+            t.phase("close")
+            t.close_gripper(width_mm)
+        if not t.stopped_by_hook:
+            t.phase("settle")
+            t.dwell(p["settle_s"])
+        if not t.stopped_by_hook:
+            t.phase("lift")
+            t.lift(p["lift_mm"])
+        t.phase("hold")
+        t.dwell(p["hold_s"])
+        recording = t.rec.stop()
+        for item in t.sub.drain():          # the frames recorded since the last poll: seen, too late to act on
+            hooks.on_frame(ctx, item.row)
+        if recording.errors:
+            raise DeviceError(f"recording failed: {'; '.join(recording.errors)}")
+
+        t.phase("lower")
+        dz = z_grasp - arm.pose()[2]
+        if abs(dz) > 0.05:
+            arm.move_z(dz, p["lift_speed_mm_s"] * 2, p["lift_acc_mm_s2"],
+                       timeout_s=motion_timeout(dz, p["lift_speed_mm_s"] * 2, p["lift_acc_mm_s2"],
+                                                p["motion_margin_s"]), wait=True)
+        t.phase("release")
+        t.gripper(open_w, wait=True)
+        t.phase("retreat")
+        t.move_to(approach, p["move_speed_mm_s"], p["move_acc_mm_s2"])
+
+        t.phase("evidence")
+        evidence = compute_evidence(recording.gray, [r["phase"] for r in recording.rows],
+                                    [r["gripper_mm"] for r in recording.rows], recording.tactile, baseline,
+                                    cfg["evidence"], image_scale=GRAY_SCALE)
+        vf, enough = valid_frame_range([r["phase"] for r in recording.rows], cfg["recording"]["valid_frames_min"])
+        extra = hooks.on_trial_end(ctx) or {}
+        flags: list[str] = []
+        if recording.sync["verdict"] != "ok":
+            flags += [f"sync: {r}" for r in recording.sync["reasons"]]
+        if not enough:
+            flags.append(f"only {len(recording.rows)} frames: fewer than valid_frames_min")
+        if t.stopped_by_hook:
+            flags.append("stopped by hook")
+        t0 = recording.t_start
+        meta = {
+            "object": object_name,
+            "trial": trial_label,
+            "backend": devices.backend,
+            "commanded_width_mm": width_mm,
+            "approach_width_mm": round(open_w, 3),
+            "critical_width_mm": None,
+            "label": None,
+            "label_source": None,
+            "evidence": evidence,
+            "valid_frames": vf,
+            "n_frames": len(recording.rows),
+            "tactile_baseline": np.asarray(baseline, dtype=float).round(2).tolist(),
+            "sync": recording.sync,
+            "phases": [[round(tp - t0, 4), name] for tp, name in recording.phase_times],
+            "events": ctx.events,
+            "devices": [asdict(info) for info in devices.describe()],
+            "config": cfg,
+            "started_at": started_at,
+            "software_version": software_version(),
+        }
+        meta.update({k: v for k, v in (extra_meta or {}).items()})
+        if labeler is not None:
+            decided = dict(labeler(meta))
+            flags += list(decided.pop("flags", []))
+            meta.update(decided)
+        meta["flags"] = flags
+        for k, v in extra.items():
+            if k not in PROTECTED_META_KEYS and k not in meta:
+                meta[k] = v
+
+        t.phase("write")
+        writer.write_frames(recording.rows)
+        writer.write_tactile(recording.tactile)
+        writer.write_tactile_raw(recording.raw_t, recording.raw_sensor, recording.raw_seq, recording.raw_xyz)
+        path = writer.commit(meta)
+        t.phase("done")
+        return TrialResult(path=path, meta=meta, recording=recording)
+    except BaseException as exc:
+        try:
+            arm.stop()
+        except BaseException:
+            pass
+        if t.rec is not None and t.rec.started:
+            try:
+                t.rec.stop()
+            except BaseException:
+                pass
+        try:
+            writer.abort(f"{type(exc).__name__}: {exc} (during {ctx.phase})")
+        except BaseException:
+            pass
+        raise

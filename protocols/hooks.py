@@ -1,0 +1,119 @@
+"""The hook interface between a running grasp and the application (DESIGN.md).
+
+The grasp-lift routine must not know whether it runs on hardware or in simulation, nor whether a live monitor
+is watching. Everything the application wants to add reaches the routine through these five calls:
+
+* `place_object(object, trial_label)`: before a trial; hardware: prompt the operator; simulation: reset the
+  world (a new friction draw).
+* `on_trial_start(ctx)`: acquisition is about to start.
+* `on_frame(ctx, row)`: called from the routine's own thread for each recorded row (never from an
+  acquisition thread, so a slow hook can not drop frames); may return "stop" (end the lift now) or
+  "regrasp" (close the gripper further); None carries on.
+* `on_trial_end(ctx)`: after acquisition; returns extra meta (the simulator puts its truth in {"sim": ...}).
+  Measured keys always win over hook keys (see grasp_lift.PROTECTED_META_KEYS).
+
+`ProtocolError` lives here too: it is the one exception type, besides drivers.errors.DeviceError, that the
+application must turn into a one-line user-facing error (bad widths, missing critical width, session clash).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+ACTIONS = ("stop", "regrasp")
+
+
+class ProtocolError(ValueError):
+    """A user-fixable protocol problem; `str(err)` is one line that says what to do."""
+
+
+@dataclass
+class TrialContext:
+    """What hooks see of the trial in progress. `recorder` is the live Recorder (subscribe to it for frames)."""
+
+    object: str
+    trial_label: str                 # "trial_003" or "calibration/attempt_02"
+    commanded_width_mm: float
+    backend: str
+    phase: str = "idle"
+    recorder: Any = None
+    events: list = field(default_factory=list)   # (t, what) notes the routine adds (hook actions, faults)
+
+
+@dataclass
+class Progress:
+    """What progress callbacks receive: `kind` is "trial_start", "phase", "trial_end" or "note"."""
+
+    kind: str
+    stage: str                       # "collect" or "calibrate"
+    index: int                       # 0-based position of this trial in the run
+    total: int                       # trials planned (may grow by re-queues)
+    trial: str = ""
+    phase: str = ""
+    width_mm: float | None = None
+    message: str = ""
+
+
+class Hooks:
+    """Base class with do-nothing defaults; subclass and override what you need."""
+
+    def place_object(self, object: str, trial_label: str) -> None:
+        return None
+
+    def on_trial_start(self, ctx: TrialContext) -> None:
+        return None
+
+    def on_frame(self, ctx: TrialContext, row: dict) -> str | None:
+        return None
+
+    def on_trial_end(self, ctx: TrialContext) -> dict:
+        return {}
+
+
+class NullHooks(Hooks):
+    """No operator, no monitor: what tests and scripted runs use."""
+
+
+class CombinedHooks(Hooks):
+    """Several hooks as one: called in order; the first non-None frame action wins (later hooks still see the
+    frame); trial-end dicts are merged, an earlier hook's key winning over a later one's."""
+
+    def __init__(self, *hooks: Hooks):
+        self.hooks = [h for h in hooks if h is not None]
+
+    def place_object(self, object: str, trial_label: str) -> None:
+        for h in self.hooks:
+            h.place_object(object, trial_label)
+
+    def on_trial_start(self, ctx: TrialContext) -> None:
+        for h in self.hooks:
+            h.on_trial_start(ctx)
+
+    def on_frame(self, ctx: TrialContext, row: dict) -> str | None:
+        action = None
+        for h in self.hooks:
+            a = h.on_frame(ctx, row)
+            if a is not None and action is None:
+                if a not in ACTIONS:
+                    raise ValueError(f"hook {type(h).__name__}.on_frame returned {a!r}; expected one of {ACTIONS} "
+                                     f"or None")
+                action = a
+        return action
+
+    def on_trial_end(self, ctx: TrialContext) -> dict:
+        out: dict = {}
+        for h in self.hooks:
+            extra = h.on_trial_end(ctx) or {}
+            for k, v in extra.items():
+                out.setdefault(k, v)
+        return out
+
+
+def combine(*hooks: Hooks | None) -> Hooks:
+    """One Hooks object from any number (None entries skipped; a single hook is returned as is)."""
+    real = [h for h in hooks if h is not None]
+    if not real:
+        return NullHooks()
+    if len(real) == 1:
+        return real[0]
+    return CombinedHooks(*real)

@@ -1,0 +1,433 @@
+"""The recorder: 30 Hz rows on the camera clock, every native tactile reading, arm state, protocol phase.
+
+Threads, and why there are four:
+* camera thread: reads every colour frame (the camera is the clock: one row per frame), keeps a half-size
+  grey copy for the evidence, hands the full frame to the writer queue and publishes a live row to the
+  subscribers. It never waits on the arm, the disk or a subscriber.
+* tactile thread: reads every native-rate reading of both sensors (~100 Hz each) and keeps them all.
+* arm thread: polls arm + gripper state at `arm_poll_hz` (40 Hz) so a slow controller reply never delays a
+  frame.
+* writer thread: JPEG encoding and file writes (TrialWriter.add_frame), fed by an unbounded queue, so writing
+  never blocks acquisition; `stop()` waits (bounded) for it to drain.
+
+Pairing. Stored rows are paired after the fact, when every reading is known: each frame gets the reading of
+each sensor NEAREST in host time (the one rig clock), so the age is at most half a tactile period when nothing
+is lost. `tactile_age_ms_k` = (t_frame - t_reading) * 1000, signed: negative means the reading arrived up to
+half a period after the frame. Arm state (gripper_mm, z_mm) is the nearest poll; `phase` is the phase in force
+at the frame's host time (set_phase stamps each change on the clock). Live rows (for the monitor) cannot see
+the future, so they carry the latest reading instead; both are documented in the row dicts.
+
+Start-up: frames and readings buffered by the drivers before `start()` (the devices stream between trials)
+are discarded, and the driver counters are baselined at the first fresh frame so drops that happened while
+nobody was recording are not charged to the trial.
+"""
+from __future__ import annotations
+
+import collections
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from drivers.errors import CameraError, DeviceError, TactileError
+from drivers.types import ColorFrame, RigDevices, StreamStats, TactileSample
+from protocols.sync_report import trial_report
+
+GRAY_SCALE = 0.5               # evidence works on half-size grey copies (memory: 77 kB per frame)
+TACTILE_KEEP_BEFORE_S = 0.1    # readings this long before start() are kept so the first frame can pair
+
+
+@dataclass
+class LiveFrame:
+    """What a subscriber (the live monitor) gets per frame: the row, the frame, the latest readings."""
+
+    row: dict
+    frame: ColorFrame
+    tactile: list
+
+
+class Subscription:
+    """A bounded drop-oldest queue: a slow subscriber loses old frames, never stalls the recorder."""
+
+    def __init__(self, maxsize: int = 8):
+        self._q: collections.deque = collections.deque(maxlen=max(1, int(maxsize)))
+        self._cond = threading.Condition()
+        self.dropped = 0
+        self.closed = False
+
+    def put(self, item) -> None:
+        with self._cond:
+            if len(self._q) == self._q.maxlen:
+                self.dropped += 1
+            self._q.append(item)
+            self._cond.notify_all()
+
+    def get(self, timeout: float = 1.0):
+        """The oldest queued item, or None after `timeout` seconds of wall time (or once closed and empty)."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not self._q:
+                left = deadline - time.monotonic()
+                if self.closed or left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._q.popleft()
+
+    def drain(self) -> list:
+        with self._cond:
+            items = list(self._q)
+            self._q.clear()
+            return items
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+
+@dataclass
+class Recording:
+    """The result of one acquisition: everything the trial writer and the evidence need."""
+
+    rows: list[dict]
+    tactile: np.ndarray                  # uint16 (T, S, 4, 4, 3), nearest reading per frame
+    raw_t: np.ndarray                    # native-rate readings: (N,)
+    raw_sensor: np.ndarray
+    raw_seq: np.ndarray
+    raw_xyz: np.ndarray                  # (N, 4, 4, 3) uint16
+    gray: list                           # half-size grey frames, one per row (GRAY_SCALE)
+    sync: dict
+    t_start: float
+    t_stop: float
+    phase_times: list = field(default_factory=list)   # [(t, phase)]
+    errors: list = field(default_factory=list)        # device errors seen by the threads (strings)
+    subscriber_drops: int = 0
+
+
+class Recorder:
+    """Records one trial. `start()` and `stop()` are bounded; `stop()` returns a Recording.
+
+    `writer` is a protocols.trial_files.TrialWriter (or anything with add_frame(index, image_rgb=...)); None
+    records without writing images (tests, dry runs).
+    """
+
+    def __init__(self, devices: RigDevices, cfg: dict, writer=None, arm_poll_hz: float = 40.0,
+                 read_timeout_s: float = 0.5, join_timeout_s: float = 5.0, keep_gray: bool = True):
+        self.devices = devices
+        self.clock = devices.clock
+        self.fps = float(cfg["recording"]["fps"])
+        self.limits = dict(cfg["recording"])
+        self.writer = writer
+        self.arm_poll_hz = arm_poll_hz
+        self.read_timeout_s = read_timeout_s
+        self.join_timeout_s = join_timeout_s
+        self.keep_gray = keep_gray
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._frames: list[ColorFrame] = []
+        self._gray: list[np.ndarray] = []
+        self._tactile: list[TactileSample] = []
+        self._latest_tac: list[TactileSample | None] = []
+        self._arm: list[tuple[float, float, float]] = []      # (t, gripper_mm, z_mm)
+        self._phases: list[tuple[float, str]] = []
+        self._errors: list[str] = []
+        self._subs: list[Subscription] = []
+        self._duplicates = 0
+        self._cam_base: StreamStats | None = None
+        self._tac_base: list[StreamStats] | None = None
+        self._write_q: queue.Queue = queue.Queue()
+        self._writer_error: BaseException | None = None
+        self._first_error: BaseException | None = None
+        self._threads: list[threading.Thread] = []
+        self.t_start = self.t_stop = float("nan")
+        self._t_stop_req: float | None = None
+        self.last_frame_t: float | None = None     # host time of the newest frame processed (a consumer probe)
+        self.started = False
+
+    # ----------------------------------------------------------------------------------------- public API
+    def subscribe(self, maxsize: int = 8) -> Subscription:
+        sub = Subscription(maxsize)
+        with self._lock:
+            self._subs.append(sub)
+        return sub
+
+    def set_phase(self, phase: str) -> None:
+        """Mark a phase change now (on the rig clock); frames take the phase in force at their host time."""
+        with self._lock:
+            self._phases.append((self.clock.now(), phase))
+
+    @property
+    def phase(self) -> str:
+        with self._lock:
+            return self._phases[-1][1] if self._phases else "pre"
+
+    def consumer_probe(self) -> float | None:
+        """Host time the recorder has processed frames up to, or None when idle (for SimClock.add_consumer)."""
+        return self.last_frame_t if self.started else None
+
+    def check(self) -> None:
+        """Raise the first device error an acquisition thread hit (the routine calls this while it polls)."""
+        with self._lock:
+            err = self._first_error
+        if err is not None:
+            raise err
+
+    def start(self, phase: str = "pre") -> None:
+        n = self.devices.tactile.n_sensors
+        self._latest_tac = [None] * n
+        self.t_start = self.clock.now()
+        self._phases = [(self.t_start, phase)]
+        self._tac_base = [s.copy() for s in self.devices.tactile.stats]
+        self._sample_arm()
+        self.started = True
+        targets = [("rec-camera", self._camera_loop), ("rec-tactile", self._tactile_loop),
+                   ("rec-arm", self._arm_loop)]
+        if self.writer is not None:
+            targets.append(("rec-writer", self._writer_loop))
+        for name, fn in targets:
+            th = threading.Thread(target=self._guard(fn), name=name, daemon=True)
+            th.start()
+            self._threads.append(th)
+
+    def stop(self) -> Recording:
+        """End acquisition (frames up to now are kept), drain the writer, pair, and build the sync report.
+
+        Bounded: the reader threads end with their first sample stamped after the stop (at most one read
+        timeout); the writer gets `join_timeout_s` plus a few ms per queued frame."""
+        self._t_stop_req = self.clock.now()
+        self.t_stop = self._t_stop_req
+        readers = [t for t in self._threads if t.name != "rec-writer"]
+        deadline = time.monotonic() + self.join_timeout_s
+        for th in readers:
+            th.join(timeout=max(0.0, deadline - time.monotonic()))
+        self._stop.set()
+        for th in readers:
+            th.join(timeout=self.read_timeout_s + 0.5)
+        writer_alive = False
+        if self.writer is not None:
+            self._write_q.put(None)
+            wt = next(t for t in self._threads if t.name == "rec-writer")
+            wt.join(timeout=self.join_timeout_s + 0.05 * self._write_q.qsize() + 10.0)
+            writer_alive = wt.is_alive()
+        self.started = False
+        for sub in self._subs:
+            sub.close()
+        rec = self._assemble()
+        stuck = [t.name for t in readers if t.is_alive()]
+        if stuck:
+            rec.errors.append(f"threads did not stop in time: {', '.join(stuck)}")
+        if writer_alive:
+            rec.errors.append("writer thread did not finish in time")
+        if self._writer_error is not None:
+            rec.errors.append(f"writing frames failed: {self._writer_error}")
+        return rec
+
+    # ------------------------------------------------------------------------------------------- threads
+    def _guard(self, fn):
+        def run():
+            try:
+                fn()
+            except BaseException as exc:            # surfaced through check() and Recording.errors
+                with self._lock:
+                    self._errors.append(f"{threading.current_thread().name}: {exc}")
+                    if self._first_error is None:
+                        self._first_error = exc if isinstance(exc, DeviceError) else \
+                            DeviceError(f"recorder {threading.current_thread().name} failed: {exc!r}")
+        return run
+
+    def _stopping_after(self, t: float) -> bool:
+        """Acquisition ends with the first sample stamped after the stop request."""
+        return self._stop.is_set() or (self._t_stop_req is not None and t > self._t_stop_req)
+
+    def _camera_loop(self) -> None:
+        cam = self.devices.camera
+        last_seq = None
+        failures = 0
+        while not self._stop.is_set():
+            try:
+                frame = cam.read(timeout_s=self.read_timeout_s)
+            except CameraError as exc:
+                if self._t_stop_req is not None:
+                    return
+                failures += 1
+                if failures * self.read_timeout_s >= 2.0:     # 2 s without frames: the camera is gone
+                    raise CameraError(f"camera stopped delivering frames during the trial ({exc})") from exc
+                continue
+            failures = 0
+            if frame.t_host < self.t_start:
+                continue                                        # buffered before this trial
+            if self._cam_base is None:
+                self._cam_base = cam.stats.copy()
+            if self._stopping_after(frame.t_host):
+                return
+            if last_seq is not None and frame.seq <= last_seq:
+                self._duplicates += 1
+                continue
+            last_seq = frame.seq
+            gray = None
+            if self.keep_gray:
+                g = cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY)
+                gray = cv2.resize(g, None, fx=GRAY_SCALE, fy=GRAY_SCALE, interpolation=cv2.INTER_AREA)
+            with self._lock:
+                index = len(self._frames)
+                self._frames.append(frame)
+                self._gray.append(gray)
+                latest = list(self._latest_tac)
+                arm = self._arm[-1] if self._arm else (float("nan"),) * 3
+                phase = self._phase_at_locked(frame.t_host)
+                subs = list(self._subs)
+            if self.writer is not None:
+                self._write_q.put((index, frame.image))
+            self.last_frame_t = frame.t_host
+            if subs:
+                row = {"frame": index, "t": frame.t_host, "cam_seq": frame.seq, "cam_t_device_ms": frame.t_device_ms,
+                       "phase": phase, "gripper_mm": arm[1], "z_mm": arm[2], "pairing": "latest"}
+                for k, s in enumerate(latest):
+                    row[f"tactile_age_ms_{k}"] = (frame.t_host - s.t_host) * 1000.0 if s is not None else float("nan")
+                item = LiveFrame(row=row, frame=frame, tactile=latest)
+                for sub in subs:
+                    sub.put(item)
+
+    def _tactile_loop(self) -> None:
+        tac = self.devices.tactile
+        failures = 0
+        while not self._stop.is_set():
+            try:
+                s = tac.read(timeout_s=self.read_timeout_s)
+            except TactileError as exc:
+                if self._t_stop_req is not None:
+                    return
+                failures += 1
+                if failures * self.read_timeout_s >= 2.0:
+                    raise TactileError(f"tactile sensors stopped delivering readings during the trial ({exc})") \
+                        from exc
+                continue
+            failures = 0
+            if s.t_host < self.t_start - TACTILE_KEEP_BEFORE_S:
+                continue
+            with self._lock:
+                self._tactile.append(s)
+                if 0 <= s.sensor < len(self._latest_tac):
+                    self._latest_tac[s.sensor] = s
+            # Keep reading a little past the stop so the last frame can pair with a reading after it.
+            if self._t_stop_req is not None and s.t_host > self._t_stop_req + 1.0 / max(tac.nominal_rate_hz, 1.0):
+                return
+
+    def _sample_arm(self) -> None:
+        st = self.devices.arm.read_state()
+        with self._lock:
+            self._arm.append((st.t_host, float(st.gripper_mm), float(st.pose[2])))
+
+    def _arm_loop(self) -> None:
+        period = 1.0 / self.arm_poll_hz
+        while not self._stop.is_set():
+            self._sample_arm()
+            if self._t_stop_req is not None:
+                return
+            self.clock.sleep(period)
+
+    def _writer_loop(self) -> None:
+        while True:
+            item = self._write_q.get()
+            if item is None:
+                return
+            if self._writer_error is not None:
+                continue                                   # keep draining; the trial will be aborted
+            index, image = item
+            try:
+                self.writer.add_frame(index, image_rgb=image)
+            except BaseException as exc:
+                self._writer_error = exc
+
+    # ------------------------------------------------------------------------------------------- pairing
+    def _phase_at_locked(self, t: float) -> str:
+        phase = self._phases[0][1] if self._phases else "pre"
+        for tp, name in self._phases:
+            if tp <= t:
+                phase = name
+            else:
+                break
+        return phase
+
+    def _assemble(self) -> Recording:
+        with self._lock:
+            frames = list(self._frames)
+            gray = list(self._gray)
+            samples = list(self._tactile)
+            arm = list(self._arm)
+            phases = list(self._phases)
+            errors = list(self._errors)
+        n_sensors = self.devices.tactile.n_sensors
+        T = len(frames)
+        t_frames = np.array([f.t_host for f in frames], dtype=float)
+
+        tactile = np.zeros((T, n_sensors, 4, 4, 3), dtype=np.uint16)
+        ages = np.full((T, n_sensors), np.nan)
+        readings = []
+        missing = 0
+        for k in range(n_sensors):
+            mine = sorted((s for s in samples if s.sensor == k), key=lambda s: s.t_host)
+            in_trial = [s for s in mine if self.t_start <= s.t_host <= self.t_stop]
+            readings.append(len(in_trial))
+            missing += sum(int(s.missing_taxels) for s in in_trial)
+            if not mine or T == 0:
+                continue
+            ts = np.array([s.t_host for s in mine])
+            idx = _nearest(ts, t_frames)
+            for i, j in enumerate(idx):
+                tactile[i, k] = np.asarray(mine[j].xyz, dtype=np.uint16)
+                ages[i, k] = (t_frames[i] - ts[j]) * 1000.0
+
+        if arm and T:
+            ta = np.array([a[0] for a in arm])
+            aidx = _nearest(ta, t_frames)
+        else:
+            aidx = np.zeros(T, dtype=int)
+        rows = []
+        pt = [p[0] for p in phases]
+        for i, f in enumerate(frames):
+            j = int(np.searchsorted(pt, f.t_host, side="right")) - 1
+            phase = phases[max(j, 0)][1] if phases else "pre"
+            a = arm[int(aidx[i])] if arm else (float("nan"),) * 3
+            row = {"frame": i, "t": round(f.t_host, 6), "cam_seq": int(f.seq),
+                   "cam_t_device_ms": round(float(f.t_device_ms), 3), "phase": phase,
+                   "gripper_mm": round(a[1], 3), "z_mm": round(a[2], 3)}
+            for k in range(n_sensors):
+                row[f"tactile_age_ms_{k}"] = round(float(ages[i, k]), 3)
+            rows.append(row)
+
+        cam_now = self.devices.camera.stats
+        cam_delta = cam_now.minus(self._cam_base) if self._cam_base is not None else StreamStats()
+        tac_now = self.devices.tactile.stats
+        sync = trial_report(
+            fps=self.fps, cam_seq=[f.seq for f in frames], cam_t_device_ms=[f.t_device_ms for f in frames],
+            cam_t_host=list(t_frames), driver_dropped=cam_delta.dropped, driver_overflowed=cam_delta.overflowed,
+            duplicates=self._duplicates + cam_delta.duplicates, tactile_age_ms=ages, n_sensors=n_sensors,
+            tactile_readings=readings, missing_taxels=missing, limits=self.limits)
+        sync["tactile_stale"] = int(sum(now.minus(base).stale for now, base in zip(tac_now, self._tac_base or tac_now)))
+        sync["subscriber_drops"] = sum(s.dropped for s in self._subs)
+        if errors:
+            sync["errors"] = errors
+
+        raw = [s for s in samples if s.t_host >= self.t_start - TACTILE_KEEP_BEFORE_S]
+        raw_t = np.array([s.t_host for s in raw], dtype=np.float64)
+        raw_sensor = np.array([s.sensor for s in raw], dtype=np.int8)
+        raw_seq = np.array([s.seq for s in raw], dtype=np.int64)
+        raw_xyz = np.array([np.asarray(s.xyz, dtype=np.uint16) for s in raw], dtype=np.uint16).reshape(-1, 4, 4, 3)
+        return Recording(rows=rows, tactile=tactile, raw_t=raw_t, raw_sensor=raw_sensor, raw_seq=raw_seq,
+                         raw_xyz=raw_xyz, gray=gray, sync=sync, t_start=self.t_start, t_stop=self.t_stop,
+                         phase_times=phases, errors=errors, subscriber_drops=sync["subscriber_drops"])
+
+
+def _nearest(ts: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Index into sorted `ts` of the element nearest to each target."""
+    j = np.searchsorted(ts, targets)
+    j = np.clip(j, 1, len(ts) - 1) if len(ts) > 1 else np.zeros_like(j)
+    if len(ts) > 1:
+        left = ts[j - 1]
+        right = ts[j]
+        j = np.where(np.abs(targets - left) <= np.abs(right - targets), j - 1, j)
+    return j.astype(int)

@@ -1,0 +1,128 @@
+"""The object registry, DATA/objects.toml: what each object is and its calibrated critical width.
+
+```
+[tennis_ball]
+category = "sphere"
+width_mm = 66.0
+mass_g = 58.0
+critical_width_mm = 60.21          # absent until calibrated
+calibrated_at = "2025-01-01T12:00:00+00:00"
+notes = ""
+[tennis_ball.calibration]
+method = "bisection/auto"          # judge: auto (evidence label) or ask (operator)
+bracket = [59.98, 60.44]           # [stable, slip] openings when the bisection stopped
+attempts = 8
+tolerance = 0.5
+converged = true
+```
+Real and simulated runs share this format (on the simulated rig the physical values come from the catalog).
+Writes are atomic (a temp file, fsync, rename), so a crash never leaves a torn registry.
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import tomli_w
+
+from protocols.hooks import ProtocolError
+from protocols.trial_files import atomic_write_bytes
+
+REGISTRY_NAME = "objects.toml"
+
+
+@dataclass
+class ObjectInfo:
+    name: str
+    category: str = ""
+    width_mm: float = 0.0
+    mass_g: float = 0.0
+    critical_width_mm: float | None = None
+    calibrated_at: str | None = None
+    calibration: dict = field(default_factory=dict)
+    notes: str = ""
+
+    def to_table(self) -> dict:
+        t = {"category": self.category, "width_mm": float(self.width_mm), "mass_g": float(self.mass_g)}
+        if self.critical_width_mm is not None:
+            t["critical_width_mm"] = round(float(self.critical_width_mm), 4)
+        if self.calibrated_at:
+            t["calibrated_at"] = self.calibrated_at
+        t["notes"] = self.notes
+        if self.calibration:
+            t["calibration"] = dict(self.calibration)
+        return t
+
+    @classmethod
+    def from_table(cls, name: str, t: dict, where: str = REGISTRY_NAME) -> "ObjectInfo":
+        if not isinstance(t, dict):
+            raise ProtocolError(f"{where}: [{name}] must be a table")
+        try:
+            return cls(name=name, category=str(t.get("category", "")), width_mm=float(t["width_mm"]),
+                       mass_g=float(t.get("mass_g", 0.0)),
+                       critical_width_mm=None if t.get("critical_width_mm") is None else float(t["critical_width_mm"]),
+                       calibrated_at=t.get("calibrated_at"), calibration=dict(t.get("calibration", {})),
+                       notes=str(t.get("notes", "")))
+        except KeyError as exc:
+            raise ProtocolError(f"{where}: [{name}] is missing '{exc.args[0]}'") from None
+        except (TypeError, ValueError) as exc:
+            raise ProtocolError(f"{where}: [{name}] has a bad value ({exc})") from None
+
+
+def registry_path(data_dir: Path | str) -> Path:
+    return Path(data_dir) / REGISTRY_NAME
+
+
+def load_registry(data_dir: Path | str) -> dict[str, ObjectInfo]:
+    path = registry_path(data_dir)
+    if not path.exists():
+        return {}
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ProtocolError(f"{path} is not valid TOML ({exc}); fix or remove it") from None
+    return {name: ObjectInfo.from_table(name, t, str(path)) for name, t in raw.items()}
+
+
+def save_registry(data_dir: Path | str, objects: dict[str, ObjectInfo]) -> Path:
+    path = registry_path(data_dir)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = tomli_w.dumps({name: objects[name].to_table() for name in sorted(objects)}).encode()
+    atomic_write_bytes(path, data)
+    return path
+
+
+def get_object(data_dir: Path | str, name: str) -> ObjectInfo | None:
+    return load_registry(data_dir).get(name)
+
+
+def upsert_object(data_dir: Path | str, info: ObjectInfo, keep_calibration: bool = True) -> ObjectInfo:
+    """Add or update an object's physical description; an existing calibration is kept unless told not to."""
+    objects = load_registry(data_dir)
+    old = objects.get(info.name)
+    if old is not None and keep_calibration and info.critical_width_mm is None:
+        info.critical_width_mm = old.critical_width_mm
+        info.calibrated_at = old.calibrated_at
+        info.calibration = old.calibration
+        info.notes = info.notes or old.notes
+    objects[info.name] = info
+    save_registry(data_dir, objects)
+    return info
+
+
+def set_calibration(data_dir: Path | str, info: ObjectInfo, critical_width_mm: float | None, *, method: str,
+                    bracket: list[float], attempts: int, tolerance: float, converged: bool) -> ObjectInfo:
+    """Record a calibration. The critical width is only set when the bisection converged."""
+    objects = load_registry(data_dir)
+    cur = objects.get(info.name) or info
+    cur.category, cur.width_mm, cur.mass_g = info.category or cur.category, info.width_mm, info.mass_g or cur.mass_g
+    cur.calibration = {"method": method, "bracket": [round(float(b), 4) for b in bracket], "attempts": int(attempts),
+                       "tolerance": float(tolerance), "converged": bool(converged)}
+    if converged and critical_width_mm is not None:
+        cur.critical_width_mm = float(critical_width_mm)
+        cur.calibrated_at = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    objects[cur.name] = cur
+    save_registry(data_dir, objects)
+    return cur

@@ -1,0 +1,106 @@
+"""Recorder: one row per camera frame, nearest tactile pairing with exact ages, phases on the clock, drop
+counting, backlog discarded, a drop-oldest subscriber queue that never stalls recording; sync report limits."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from protocols.recorder import Recorder, Subscription
+from protocols.sync_report import trial_report
+from tests.fakes import fast_config, make_rig
+
+
+def _record(seconds=1.0, setup=None, mid=None, sub_size=None):
+    devices, scene = make_rig(speed=5.0)
+    cfg = fast_config()
+    devices.clock.sleep(0.5)              # the devices stream (and buffer) before the trial starts
+    rec = Recorder(devices, cfg)
+    sub = rec.subscribe(sub_size) if sub_size else None
+    if setup:
+        setup(devices)
+    rec.start()
+    devices.clock.sleep(seconds / 2)
+    if mid:
+        mid(devices, rec)
+    devices.clock.sleep(seconds / 2)
+    return rec.stop(), devices, sub
+
+
+def test_rows_pair_each_frame_with_the_nearest_reading_of_each_sensor():
+    r, devices, _ = _record(1.2)
+    rows = r.rows
+    assert abs(len(rows) - (r.t_stop - r.t_start) * 30) <= 1.5      # one row per 30 Hz frame, start to stop
+    assert len(rows) >= 34
+    assert r.tactile.shape == (len(rows), 2, 4, 4, 3) and r.tactile.dtype == np.uint16
+    assert all(row["t"] >= r.t_start for row in rows)   # nothing from the backlog before start()
+    for i, row in enumerate(rows):
+        for k in (0, 1):
+            ts = r.raw_t[r.raw_sensor == k]
+            j = int(np.argmin(np.abs(ts - row["t"])))
+            assert row[f"tactile_age_ms_{k}"] == pytest.approx((row["t"] - ts[j]) * 1000, abs=1e-2)
+            assert abs(row[f"tactile_age_ms_{k}"]) <= 5.0 + 1e-6        # half of a 100 Hz period
+            np.testing.assert_array_equal(r.tactile[i, k], r.raw_xyz[r.raw_sensor == k][j])
+    assert r.sync["frames_expected"] == r.sync["frames_received"] == len(rows)
+    assert r.sync["dropped"] == 0 and r.sync["verdict"] == "ok"
+    assert r.sync["frame_interval_ms_median"] == pytest.approx(1000 / 30, rel=1e-3)
+    assert r.sync["tactile_age_ms_p95"] <= 5.0
+    # raw readings at their native rate: ~100 Hz per sensor
+    n0 = int((r.raw_sensor == 0).sum())
+    assert abs(n0 - (r.t_stop - r.t_start + 0.1) * 100) <= 3
+
+
+def test_phases_are_stamped_on_the_clock_and_arm_state_is_attached():
+    def mid(devices, rec):
+        rec.set_phase("close")
+    r, devices, _ = _record(1.0, mid=mid)
+    t_change = [t for t, p in r.phase_times if p == "close"][0]
+    for row in r.rows:
+        assert row["phase"] == ("close" if row["t"] >= t_change else "pre")
+        assert row["z_mm"] == pytest.approx(300.0) and row["gripper_mm"] == pytest.approx(86.0)
+    assert {row["phase"] for row in r.rows} == {"pre", "close"}
+
+
+def test_dropped_frames_are_counted_and_break_the_limit():
+    r, _, _ = _record(1.0, mid=lambda d, rec: d.camera.drop_next(3))
+    assert r.sync["dropped"] == 3 and r.sync["dropped_seq_gaps"] == 3
+    assert r.sync["frames_expected"] == r.sync["frames_received"] + 3
+    assert r.sync["verdict"] == "out_of_limits" and "dropped" in r.sync["reasons"][0]
+
+
+def test_missing_taxels_are_counted():
+    r, _, _ = _record(1.0, mid=lambda d, rec: d.tactile.drop_taxels(60))
+    assert r.sync["taxel_frames_missing"] == 180
+    assert r.sync["taxel_missing_frac"] > 0.02 and r.sync["verdict"] == "out_of_limits"
+
+
+def test_a_subscriber_that_never_reads_loses_old_frames_not_the_recording():
+    r, _, sub = _record(1.0, sub_size=2)
+    assert len(r.rows) >= 28 and r.sync["dropped"] == 0
+    assert sub.dropped == len(r.rows) - 2
+    items = sub.drain()
+    assert [it.row["frame"] for it in items] == [len(r.rows) - 2, len(r.rows) - 1]
+    assert items[-1].frame.image.shape == (480, 640, 3)
+
+
+def test_subscription_get_is_bounded():
+    sub = Subscription(3)
+    assert sub.get(timeout=0.01) is None
+    for i in range(5):
+        sub.put(i)
+    assert sub.dropped == 2 and sub.get(0.01) == 2
+
+
+def test_sync_report_verdict_reasons():
+    limits = fast_config()["recording"]
+    ages = np.array([[1.0, -2.0], [3.0, 4.0], [12.0, 20.0]])
+    rep = trial_report(fps=30.0, cam_seq=[0, 1, 3], cam_t_device_ms=[0.0, 33.3, 100.0], cam_t_host=[0, .033, .1],
+                       driver_dropped=1, driver_overflowed=0, duplicates=0, tactile_age_ms=ages, n_sensors=2,
+                       tactile_readings=[10, 10], missing_taxels=0, limits=limits)
+    assert rep["frames_expected"] == 4 and rep["dropped"] == 1          # the same frame, counted once
+    assert rep["tactile_age_ms_max"] == 20.0
+    assert rep["verdict"] == "out_of_limits" and len(rep["reasons"]) == 2
+    silent = trial_report(fps=30.0, cam_seq=[0, 1], cam_t_device_ms=[0.0, 33.3], cam_t_host=[0, .033],
+                          driver_dropped=0, driver_overflowed=0, duplicates=0,
+                          tactile_age_ms=np.array([[1.0, np.nan], [2.0, np.nan]]), n_sensors=2,
+                          tactile_readings=[2, 0], missing_taxels=0, limits=limits)
+    assert silent["tactile_silent_sensors"] == [1] and silent["verdict"] == "out_of_limits"
