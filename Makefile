@@ -38,7 +38,7 @@ test: venv
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 bench: venv
-	$(BIN)/python -m rig.bench all
+	$(BIN)/rig bench all
 
 clean:
 	rm -rf $(VENV) .pytest_cache $(DATA)

@@ -131,7 +131,8 @@ def open_session(obj_dir: Path, object_info: ObjectInfo, widths: list[float], so
         if explicit_widths and planned != sorted(round(w, 4) for w in widths):
             raise ProtocolError(f"--widths differ from the interrupted collection in {path}; resume without "
                                 f"--widths, or collect into another --data folder")
-        if data.get("critical_width_mm") != object_info.critical_width_mm:
+        recorded = data.get("critical_width_mm")
+        if recorded is None or abs(float(recorded) - float(object_info.critical_width_mm)) > 1e-3:
             raise ProtocolError(f"the critical width of '{object_info.name}' changed since the collection in "
                                 f"{obj_dir} started ({data.get('critical_width_mm')} -> "
                                 f"{object_info.critical_width_mm} mm); collect into another --data folder")

@@ -33,7 +33,6 @@ from protocols.trial_files import TrialWriter
 from protocols.widths import check_range
 
 POLL_S = 0.01
-REGRASP_STEP_MM = 2.0          # a hook's "regrasp" closes the gripper this much further
 PROTECTED_META_KEYS = ("object", "trial", "backend", "commanded_width_mm", "critical_width_mm", "label",
                        "label_source", "evidence", "valid_frames", "tactile_baseline", "sync", "devices",
                        "config", "started_at", "software_version", "flags", "format_version")
@@ -136,7 +135,7 @@ class _Trial:
                 if a is not None and action is None:
                     action = a
         if action == "regrasp":
-            target = max(0.0, self.d.arm.gripper_mm() - REGRASP_STEP_MM)
+            target = max(0.0, self.d.arm.gripper_mm() - self.ctx.regrasp_step_mm)
             self.event(f"hook regrasp -> {target:.2f} mm")
             self.gripper(target, wait=False)
             action = None
@@ -227,7 +226,7 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
 
     writer = writer_factory(Path(out_dir))            # fails here (unwritable, exists) before anything moves
     ctx = TrialContext(object=object_name, trial_label=trial_label, commanded_width_mm=width_mm,
-                       backend=devices.backend)
+                       backend=devices.backend, writer=writer)
     t = _Trial(devices, cfg, hooks, ctx, on_phase)
     started_at = datetime.now(timezone.utc).isoformat(timespec="seconds")
     arm = devices.arm

@@ -37,6 +37,8 @@ class TrialContext:
     backend: str
     phase: str = "idle"
     recorder: Any = None
+    writer: Any = None               # the trial's TrialWriter: hooks add files with writer.write_extra(name, data)
+    regrasp_step_mm: float = 2.0     # how much a "regrasp" closes the gripper further (a hook may set it)
     events: list = field(default_factory=list)   # (t, what) notes the routine adds (hook actions, faults)
 
 

@@ -16,10 +16,14 @@ tolerance = 0.5
 converged = true
 ```
 Real and simulated runs share this format (on the simulated rig the physical values come from the catalog).
-Writes are atomic (a temp file, fsync, rename), so a crash never leaves a torn registry.
+Writes are atomic (a temp file, fsync, rename), so a crash never leaves a torn registry, and every
+read-modify-write holds an exclusive lock on DATA/.objects.toml.lock, so parallel collections (rig sim-collect)
+never lose each other's calibrations.
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import tomllib
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -94,12 +98,39 @@ def save_registry(data_dir: Path | str, objects: dict[str, ObjectInfo]) -> Path:
     return path
 
 
+@contextlib.contextmanager
+def _locked(data_dir: Path | str):
+    """Exclusive lock for a read-modify-write of the registry (bounded: a stuck holder raises after 30 s)."""
+    import time
+    path = Path(data_dir) / ".objects.toml.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        deadline = time.monotonic() + 30.0
+        while True:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise ProtocolError(f"{path}: another rig process holds the registry lock for 30 s") from None
+                time.sleep(0.05)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
 def get_object(data_dir: Path | str, name: str) -> ObjectInfo | None:
     return load_registry(data_dir).get(name)
 
 
 def upsert_object(data_dir: Path | str, info: ObjectInfo, keep_calibration: bool = True) -> ObjectInfo:
     """Add or update an object's physical description; an existing calibration is kept unless told not to."""
+    with _locked(data_dir):
+        return _upsert_locked(data_dir, info, keep_calibration)
+
+
+def _upsert_locked(data_dir: Path | str, info: ObjectInfo, keep_calibration: bool) -> ObjectInfo:
     objects = load_registry(data_dir)
     old = objects.get(info.name)
     if old is not None and keep_calibration and info.critical_width_mm is None:
@@ -115,6 +146,13 @@ def upsert_object(data_dir: Path | str, info: ObjectInfo, keep_calibration: bool
 def set_calibration(data_dir: Path | str, info: ObjectInfo, critical_width_mm: float | None, *, method: str,
                     bracket: list[float], attempts: int, tolerance: float, converged: bool) -> ObjectInfo:
     """Record a calibration. The critical width is only set when the bisection converged."""
+    with _locked(data_dir):
+        return _set_calibration_locked(data_dir, info, critical_width_mm, method, bracket, attempts, tolerance,
+                                       converged)
+
+
+def _set_calibration_locked(data_dir, info, critical_width_mm, method, bracket, attempts, tolerance,
+                            converged) -> ObjectInfo:
     objects = load_registry(data_dir)
     cur = objects.get(info.name) or info
     cur.category, cur.width_mm, cur.mass_g = info.category or cur.category, info.width_mm, info.mass_g or cur.mass_g

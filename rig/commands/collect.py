@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 
 from protocols.collection import plan_widths, run_collection
+from protocols.hooks import combine
 from protocols.registry import upsert_object
 from protocols.widths import parse_widths
 from rig.app_hooks import rig_hooks
@@ -20,6 +21,15 @@ def register(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue an interrupted collection")
     p.add_argument("--yes", action="store_true", help="do not prompt the operator to place the object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    m = p.add_argument_group("live slip monitor")
+    m.add_argument("--monitor", default=None, metavar="RUN", help="run this trained model online during lifts")
+    m.add_argument("--on-slip", choices=("log", "stop", "regrasp"), default="log",
+                   help="log: record decisions; stop: halt the lift at the first slip; regrasp: close further")
+    m.add_argument("--regrasp-step-mm", type=float, default=2.0)
+    m.add_argument("--max-regrasps", type=int, default=3)
+    m.add_argument("--monitor-failure", choices=("continue", "stop"), default="continue",
+                   help="if the monitor fails mid-collection: carry on without it, or end the collection")
+    m.add_argument("--monitor-mode", choices=("fp32", "bf16", "fastest"), default="fastest")
     p.set_defaults(handler=run)
 
 
@@ -44,6 +54,41 @@ def print_summary(summary: dict) -> None:
         print("  sync: " + ", ".join(f"{k} {v}" for k, v in s.items() if not isinstance(v, (dict, list))))
 
 
+def _slip_reflex(args, clock):
+    from rig.monitor.engine import MonitorWorker
+    from rig.monitor.reflex import SlipReflex
+    worker = MonitorWorker(args.monitor, clock=clock, on_failure=args.monitor_failure, mode=args.monitor_mode)
+    return SlipReflex(worker, on_slip=args.on_slip, regrasp_step_mm=args.regrasp_step_mm,
+                      max_regrasps=args.max_regrasps)
+
+
+def print_monitor_summary(summary: dict, obj_dir) -> None:
+    """Per trial: the monitor's decision and its delay after the simulator's slip onset (simulated rig), and
+    how many slipping grasps the reflex rescued (the object still lifted at the end)."""
+    from protocols.trial_files import read_trial
+    print("  monitor:")
+    rescued = slipping = 0
+    for r in summary["trials"]:
+        if r["status"] != "done":
+            continue
+        m = read_trial(obj_dir / r["trial"]).meta
+        mon = m.get("monitor") or {}
+        grasp = (m.get("sim") or {}).get("grasp") or {}
+        first_t, onset = mon.get("first_active_slip_t"), grasp.get("slip_onset_t")
+        delay = ""
+        if first_t is not None and onset is not None:
+            delay = f", delay {(first_t - onset) * 30:+.1f} frames after the slip onset"
+        decision = "slip" if first_t is not None else "no slip"
+        extra = f", {mon.get('regrasps', 0)} regrasp(s)" if mon.get("regrasps") else ""
+        failed = " (monitor failed)" if mon.get("failed") else ""
+        print(f"    {r['trial']}: {decision}{delay}{extra}{failed}, skipped {mon.get('skipped', 0)} frames")
+        if r["label"] == 0 and grasp:
+            slipping += 1
+            rescued += grasp.get("object_lift_mm", 0.0) > 0.5 * summary.get("lift_mm", 30.0)
+    if slipping:
+        print(f"  reflex: {rescued} of {slipping} slipping grasps ended with the object lifted")
+
+
 def run(args: argparse.Namespace) -> int:
     from rig.build import build_rig
 
@@ -60,15 +105,23 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     speed = sim_speed_from_args(args)
     with build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
+        hooks, reflex = rig_hooks(built, args.yes), None
+        if args.monitor:
+            reflex = _slip_reflex(args, built.devices.clock)      # a bad model fails here, before any motion
+            hooks = combine(hooks, reflex)
         upsert_object(data_dir, info)
         built.devices.arm.enable()
         bar = ProgressBar(f"collect {info.name}", len(planned), quiet=args.quiet)
         try:
-            summary = run_collection(built.devices, cfg, data_dir, info, rig_hooks(built, args.yes),
+            summary = run_collection(built.devices, cfg, data_dir, info, hooks,
                                      trials=args.trials, widths=widths, resume=args.resume, progress=bar)
         finally:
             bar.close()
             built.devices.arm.stop()
+            if reflex is not None:
+                reflex.close()
     print_summary(summary)
+    if args.monitor:
+        print_monitor_summary(summary, data_dir / info.name)
     ok = summary["complete"] == summary["planned"] and not summary["missing"]
     return 0 if ok else 1

@@ -1,0 +1,312 @@
+"""`rig bench monitor`: can the live monitor keep up with a 30 Hz camera on this CPU, with recording running?
+
+For each backbone (ResNet18, ResNet34) and each mode (fp32, the fastest measured mode) the simulated rig runs
+grasp-lift trials exactly as `rig collect --monitor RUN --on-slip log` does: the protocols Recorder reads the
+camera and tactile streams through the real drivers and writes every frame as JPEG into a scratch trial
+folder, and the SlipReflex hook feeds the MonitorWorker. Reported per configuration: per-frame latency
+(capture to decision, on the rig clock) p50 / p95 / max, the backbone+heads compute time p50, the achieved
+monitor rate, frames skipped by the monitor, and frames the recording lost (it must lose none).
+
+Accuracy of the fastest mode: the frames of the recorded trials are replayed through an fp32 monitor and a
+fastest-mode monitor (the same frames, no queue, nothing skipped); reported: max |dp(slip)| and the share of
+frames whose slip decision differs (acceptance: within 0.5 points). Without --model the heads are randomly
+initialised (and the backbones random too): the timings are real, the p(slip) values mean nothing, and the
+report says so. With --model RUN the run's own backbone is benchmarked.
+
+Timings use the simulated rig at real-time speed, since latency is only meaningful against a real-time feed.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+BENCH_BACKBONES = ("resnet18", "resnet34")
+BENCH_MODES = ("fp32", "fastest")
+DOC_PATH = Path(__file__).resolve().parent.parent / "docs" / "BENCHMARKS.md"
+SECTION_START = "<!-- bench monitor: start -->"
+SECTION_END = "<!-- bench monitor: end -->"
+
+
+@dataclass
+class BenchRow:
+    backbone: str
+    mode: str
+    backend: str
+    frames_recorded: int
+    frames_monitored: int
+    skipped: int
+    recording_dropped: int
+    seconds: float
+    latency_ms: list = field(default_factory=list)
+    compute_ms: list = field(default_factory=list)
+    trials: int = 0
+    slip_delays_frames: list = field(default_factory=list)   # simulator slip onset -> first slip decision
+    slipping_trials: int = 0
+    missed_slips: int = 0
+    stable_trials: int = 0
+    false_slips: int = 0
+
+    @property
+    def rate_hz(self) -> float:
+        return self.frames_monitored / self.seconds if self.seconds > 0 else 0.0
+
+    def pct(self, values, q) -> float:
+        return float(np.percentile(values, q)) if values else float("nan")
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _random_parts(backbone_name: str, seq_len: int = 13):
+    import torch
+
+    from rig.models import build_model, model_spec
+    from rig.models.backbones import build_backbone
+    from rig.monitor.engine import MonitorParts, TactileInput
+    backbone = build_backbone(backbone_name, None)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        model = build_model(model_spec("cnn-mstcn", "both", visual_dim=backbone.feature_dim)).eval()
+    return MonitorParts(model, model.spec, backbone, TactileInput([0, 1]), seq_len=seq_len,
+                        source=f"random cnn-mstcn + random {backbone_name}", pretrained=False)
+
+
+def _widths(spec, cfg: dict) -> list[float]:
+    """Alternate a stable and a slipping grasp around the object's critical opening."""
+    pc = spec.critical_opening_mm()
+    lo, hi = 1.0, cfg["gripper"]["max_opening_mm"]
+    return [float(np.clip(pc - 4.0, lo, hi)), float(np.clip(pc + 3.0, lo, hi))]
+
+
+def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, threads: int | None,
+               label: str, keep_frames: bool = False) -> tuple[BenchRow, list]:
+    """Grasp-lift trials for `seconds` of recording with the monitor attached; returns the row and, with
+    keep_frames, the committed trial folders (for the accuracy replay)."""
+    from protocols.grasp_lift import run_grasp_lift
+    from protocols.hooks import Hooks, combine
+    from rig.monitor.engine import MonitorWorker, StreamingMonitor
+    from rig.monitor.reflex import SlipReflex
+
+    class _Place(Hooks):
+        """The simulated operator: a fresh grasp (new friction draw) before each trial."""
+
+        def place_object(self, object, trial_label):
+            rig.sim.world.place_object()
+
+    monitor = StreamingMonitor(parts, mode=mode, threads=threads)
+    worker = MonitorWorker(monitor, clock=rig.devices.clock, on_failure="stop")
+    reflex = SlipReflex(worker, on_slip="log")
+    hooks = combine(_Place(), reflex)
+    fps = float(cfg["camera"]["fps"])
+    spec = rig.sim.world.obj
+    widths = _widths(spec, cfg)
+    row = BenchRow(parts.backbone.name if parts.backbone is not None else "-", mode, monitor.backend,
+                   0, 0, 0, 0, 0.0)
+    kept = []
+    try:
+        k = 0
+        while row.seconds < seconds:
+            out = scratch / label / f"trial_{k:03d}"
+            res = run_grasp_lift(rig.devices, cfg, spec.name, spec.width_mm, widths[k % 2], out, f"trial_{k:03d}",
+                                 hooks)
+            truth = rig.sim.world.truth(series=False)
+            recs = worker.snapshot()
+            summary = res.meta.get("monitor", {})
+            if summary.get("failed"):
+                raise RuntimeError(f"monitor failed during the benchmark: {summary.get('error')}")
+            row.trials += 1
+            row.frames_recorded += res.meta["n_frames"]
+            row.frames_monitored += len(recs)
+            row.skipped += worker.trial_skipped
+            row.recording_dropped += int(res.recording.sync.get("dropped", 0) or 0)
+            row.latency_ms += [r.latency_ms for r in recs]
+            row.compute_ms += [r.compute_ms for r in recs]
+            row.seconds += res.recording.t_stop - res.recording.t_start
+            first = summary.get("first_active_slip_t")
+            if truth.get("slipped"):
+                row.slipping_trials += 1
+                if first is None or truth.get("slip_onset_t") is None:
+                    row.missed_slips += 1
+                else:
+                    row.slip_delays_frames.append((first - truth["slip_onset_t"]) * fps)
+            else:
+                row.stable_trials += 1
+                row.false_slips += int(first is not None)
+            if keep_frames:
+                kept.append(res.path)
+            else:
+                shutil.rmtree(res.path, ignore_errors=True)
+            k += 1
+    finally:
+        reflex.close()
+    return row, kept
+
+
+def replay_agreement(parts, trial_dirs: list, threads: int | None, max_frames: int = 60) -> dict:
+    """The same recorded frames through fp32 and fastest-mode monitors: how far apart are p(slip) and the
+    decisions?"""
+    from protocols.trial_files import read_trial
+    from rig.monitor.engine import StreamingMonitor
+
+    ref = StreamingMonitor(parts, mode="fp32", threads=threads)
+    fast = StreamingMonitor(parts, mode="fastest", threads=threads)
+    dp, differ, n = [], 0, 0
+    for d in trial_dirs:
+        trial = read_trial(d)
+        tac = trial.tactile()
+        base = trial.tactile_baseline() if trial.meta.get("tactile_baseline") is not None else None
+        ref.reset(base)
+        fast.reset(base)
+        for i in range(trial.n_frames):
+            if n >= max_frames:
+                break
+            img = trial.image(i)
+            a, b = ref.push(img, tac[i]), fast.push(img, tac[i])
+            if a.p_slip is None:
+                continue
+            n += 1
+            dp.append(abs(a.p_slip - b.p_slip))
+            differ += int(a.slip != b.slip)
+    return {"frames": n, "max_dp": max(dp) if dp else float("nan"),
+            "mean_dp": float(np.mean(dp)) if dp else float("nan"),
+            "decisions_differ_pct": 100.0 * differ / n if n else float("nan"), "fast_backend": fast.backend}
+
+
+def format_table(rows: list[BenchRow]) -> list[str]:
+    head = ("| backbone | mode | backend chosen | latency p50 ms | p95 ms | max ms | compute p50 ms | rate Hz | "
+            "frames | skipped | recording lost | trials | slip delay median (frames) | missed / false slips |")
+    lines = [head, "|" + "---|" * 14]
+    for r in rows:
+        lines.append(f"| {r.backbone} | {r.mode} | {r.backend} | {r.pct(r.latency_ms, 50):.1f} | "
+                     f"{r.pct(r.latency_ms, 95):.1f} | {max(r.latency_ms) if r.latency_ms else float('nan'):.1f} | "
+                     f"{r.pct(r.compute_ms, 50):.1f} | {r.rate_hz:.1f} | {r.frames_recorded} | {r.skipped} | "
+                     f"{r.recording_dropped} | {r.trials} | {r.pct(r.slip_delays_frames, 50):.1f} | "
+                     f"{r.missed_slips}/{r.slipping_trials} / {r.false_slips}/{r.stable_trials} |")
+    return lines
+
+
+def write_doc(lines: list[str], path: Path = DOC_PATH) -> Path:
+    """Put this benchmark's section into docs/BENCHMARKS.md, leaving other benchmarks' sections alone."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    block = "\n".join([SECTION_START, *lines, SECTION_END])
+    text = path.read_text() if path.exists() else "# Benchmarks\n\nWritten by `rig bench NAME`; rerun to refresh.\n"
+    if SECTION_START in text and SECTION_END in text:
+        pre, rest = text.split(SECTION_START, 1)
+        post = rest.split(SECTION_END, 1)[1]
+        text = pre + block + post
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    path.write_text(text)
+    return path
+
+
+def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | None = None,
+              config: str | None = None, backbones=BENCH_BACKBONES, modes=BENCH_MODES, doc: Path | None = DOC_PATH,
+              out=None) -> list[BenchRow]:
+    import torch
+
+    from rig.build import build_rig
+    from rig.config import load_config
+    from rig.monitor.engine import load_run
+
+    out = out or sys.stdout
+    cfg = load_config(config)
+    if model is not None:
+        parts_by_bb = {}
+        run_parts = load_run(model)
+        parts_by_bb[getattr(run_parts.backbone, "name", "-")] = run_parts
+        model_note = f"trained run {model} ({run_parts.spec.get('arch')}/{run_parts.spec.get('modality')})"
+    else:
+        parts_by_bb = {name: _random_parts(name) for name in backbones}
+        model_note = ("RANDOMLY INITIALISED cnn-mstcn heads and backbones (no --model given): timings are real, "
+                      "p(slip) values and the accuracy comparison are not meaningful")
+    rows: list[BenchRow] = []
+    agreement = {}
+    scratch = Path(tempfile.mkdtemp(prefix="rig-bench-monitor-"))
+    t0 = time.monotonic()
+    kept: dict[str, list] = {}
+    try:
+        with build_rig(cfg, mock=True, sim_speed=1.0) as rig:
+            rig.devices.arm.enable()
+            for bb, parts in parts_by_bb.items():
+                for mode in modes:
+                    print(f"bench monitor: {bb} {mode}: {seconds:g} s of recording ...", file=out, flush=True)
+                    row, trials = run_config(rig, cfg, parts, mode, seconds, scratch, threads, f"{bb}-{mode}",
+                                             keep_frames=(mode == modes[0]))
+                    kept.setdefault(bb, []).extend(trials)
+                    rows.append(row)
+        # The replay runs with the simulated rig closed: it measures agreement, not speed.
+        if "fastest" in modes and "fp32" in modes:
+            for bb, trials in kept.items():
+                if trials:
+                    print(f"bench monitor: {bb}: fastest vs fp32 on the recorded frames ...", file=out, flush=True)
+                    agreement[bb] = replay_agreement(parts_by_bb[bb], trials, threads)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    lines = [f"## rig bench monitor", "",
+             f"Machine: {cpu_model()}, {os.cpu_count()} cores; torch {torch.__version__}, "
+             f"{torch.get_num_threads()} threads; native bf16: {_bf16()}.",
+             f"Model: {model_note}.",
+             f"Simulated rig at real-time speed, camera {cfg['camera']['fps']} Hz, grasp-lift trials recorded to "
+             f"JPEG while the monitor runs ({seconds:g} s of recording per row; bench took "
+             f"{time.monotonic() - t0:.0f} s).", "",
+             *format_table(rows), ""]
+    if agreement:
+        lines += ["Fastest mode vs fp32 on the same recorded frames:", "",
+                  "| backbone | fastest backend | frames | max abs dp(slip) | mean abs dp | decisions differ % |",
+                  "|---|---|---|---|---|---|"]
+        for bb, a in agreement.items():
+            lines.append(f"| {bb} | {a['fast_backend']} | {a['frames']} | {a['max_dp']:.2e} | {a['mean_dp']:.2e} | "
+                         f"{a['decisions_differ_pct']:.2f} |")
+        lines.append("")
+    lines += ["Latency: camera frame's host time to the decision, on the rig clock. Skipped: frames the monitor "
+              "never ran (its queue keeps only the newest). Recording lost: frames the recording dropped. Slip delay: "
+              "simulator slip onset to the first slip decision in the lift (capture time), in camera frames; "
+              "missed = slipping trials without a decision, false = stable trials with one.", ""]
+    print("\n".join(lines), file=out)
+    if doc is not None:
+        write_doc(lines, doc)
+        print(f"written to {doc}", file=out)
+    return rows
+
+
+def _bf16() -> str:
+    from rig.monitor.engine import bf16_native
+    return "yes" if bf16_native() else "no (bf16 would be emulated: not used)"
+
+
+def register_bench(sub) -> None:
+    """`rig bench monitor` (rig/commands/bench.py collects these)."""
+    p = sub.add_parser("monitor", help="live monitor latency / rate for ResNet18 and ResNet34, fp32 and fastest")
+    p.add_argument("--seconds", type=float, default=10.0, help="seconds of recording per configuration")
+    p.add_argument("--model", default=None, metavar="RUN",
+                   help="a trained run folder (default: randomly initialised models, timings only)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    p.add_argument("--config", default=None, help="rig config TOML")
+    p.add_argument("--no-doc", action="store_true", help="do not write docs/BENCHMARKS.md")
+    p.set_defaults(handler=_handler)
+
+
+def _handler(args: argparse.Namespace) -> int:
+    from rig.errors import UserError
+    if not args.seconds > 0:
+        raise UserError("--seconds must be > 0")
+    run_bench(seconds=args.seconds, model=args.model, threads=args.threads, config=args.config,
+              doc=None if args.no_doc else DOC_PATH)
+    return 0

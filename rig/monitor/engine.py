@@ -1,0 +1,708 @@
+"""Streaming slip inference: one new frame in, p(slip) for the window ending at that frame out.
+
+Why streaming is exact: SlipNet sees a window of T per-frame inputs (frozen-backbone features and encoded
+tactile readings) and classifies its last step with causal temporal blocks. The backbone is frozen and
+per-frame, so its feature for a frame never depends on the other frames: running it once per new frame and
+keeping the last T features in a ring buffer gives the offline model's input for the window ending at that
+frame, and `model(window)` gives the offline model's output (tests check it to ~1e-5 in fp32). Recomputing the
+backbone for all T frames each step would cost T times as much (~2 Hz instead of ~20 Hz for ResNet34).
+
+Warm-up: until T frames have arrived the window is incomplete. With `warmup="none"` (default) p(slip) is None
+and no decision is made; with `warmup="pad"` the first frame's inputs are repeated to the left, so a decision
+comes from the first frame on (what the offline model says for a window whose first frames did not change).
+
+Decision rule: slip when p(slip) >= threshold on `confirm` consecutive frames (threshold 0.5 unless the run's
+config.json records one, confirm 1). Class 0 is slip, so p(slip) = softmax(logits)[0].
+
+Speed modes for the backbone (the only heavy part; the temporal heads take ~2 ms for 13 steps):
+- "fp32": the plain eager backbone in float32: the accuracy reference.
+- "bf16": channels_last + CPU autocast to bfloat16; on a CPU without native bf16 (no AVX512-BF16/AMX) it
+  falls back to channels_last fp32 with a warning, since emulated bf16 is several times slower than fp32.
+- "fastest": measures, at start-up, each variant the CPU offers (eager, channels_last, channels_last +
+  torch.jit trace + freeze, and bf16 autocast where native) on a few frames and keeps the fastest;
+  `StreamingMonitor.speed_table` holds the measurements and `backend` names the choice.
+`threads` sets torch.set_num_threads (process-wide) when given.
+
+The MonitorWorker runs a StreamingMonitor beside acquisition: see its docstring.
+"""
+from __future__ import annotations
+
+import collections
+import copy
+import json
+import math
+import threading
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from rig.errors import UserError
+
+MODES = ("fp32", "bf16", "fastest")
+WARMUPS = ("none", "pad")
+FAILURE_POLICIES = ("continue", "stop")
+DEFAULT_THRESHOLD = 0.5
+DEFAULT_SEQ_LEN = 13
+SLIP_CLASS = 0
+
+
+class MonitorError(UserError):
+    """The monitor cannot start or has failed; `str(err)` is one line that says what to do."""
+
+
+# --------------------------------------------------------------------------------------------- the model
+
+
+class TactileInput:
+    """Raw XELA counts of one frame (S_all, 4, 4, 3) uint16 -> the model's (S, 3, 4, 4) float32 input.
+
+    Uses rig.tactile_encoding (baseline-subtracted, fixed scale). The baseline is per trial: pass the one the
+    tactile driver recorded before contact (`set_baseline`); without one, the first reading seen after a reset
+    is taken as baseline (as the dataset does for trials without a recorded baseline).
+    """
+
+    def __init__(self, sensors: list[int] | tuple[int, ...] = (0, 1)):
+        self.sensors = [int(s) for s in sensors]
+        self._baseline: np.ndarray | None = None
+
+    def set_baseline(self, baseline: np.ndarray | None) -> None:
+        self._baseline = None if baseline is None else np.asarray(baseline, dtype=np.float64)
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        from rig.tactile_encoding import encode_array
+        raw = np.asarray(raw)
+        if self._baseline is None:
+            self._baseline = raw.astype(np.float64)
+        return encode_array(raw[None], self._baseline, self.sensors)[0]
+
+
+@dataclass
+class MonitorParts:
+    """Everything a StreamingMonitor runs: the trained heads, the frozen backbone and the tactile encoder.
+
+    backbone: (N, 3, 224, 224) -> (N, D) module, or None for a tactile-only model. tactile_encoder: callable
+    raw (S_all, 4, 4, 3) -> (S, 3, 4, 4) float32 with an optional `set_baseline`, or None for visual-only.
+    preprocess: uint8 (N, H, W, 3) RGB -> (N, 3, 224, 224) tensor (rig.models.backbones.imagenet_preprocess).
+    """
+
+    model: nn.Module
+    spec: dict
+    backbone: nn.Module | None
+    tactile_encoder: Callable[[np.ndarray], np.ndarray] | None
+    seq_len: int = DEFAULT_SEQ_LEN
+    threshold: float = DEFAULT_THRESHOLD
+    preprocess: Callable | None = None
+    source: str = "in-memory model"
+    pretrained: bool | None = None      # False: a randomly initialised model (its p(slip) means nothing)
+
+
+def _find(cfg: dict, *keys, default=None):
+    """First of `keys` (dotted paths allowed) present in the run config."""
+    for key in keys:
+        node = cfg
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                node = None
+                break
+            node = node[part]
+        if node is not None:
+            return node
+    return default
+
+
+def load_run(run_dir: str | Path, backbone_weights: str | None = None) -> MonitorParts:
+    """A training run folder (RUN/checkpoint.pt + RUN/config.json) -> MonitorParts, or MonitorError.
+
+    From config.json it reads: seq_len, the backbone name and weights file (and the weights id the features
+    were trained on, checked against the file now found), the tactile sensors, and an optional decision
+    threshold. `backbone_weights` overrides the weights path recorded by training.
+    """
+    from rig.models.checkpoint import load_checkpoint
+
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise MonitorError(f"model run folder {run} not found: pass --model RUN, a folder written by `rig train`")
+    ckpt = run / "checkpoint.pt"
+    if not ckpt.is_file():
+        raise MonitorError(f"{run} has no checkpoint.pt: train a model into it with `rig train --out {run}`")
+    cfg: dict = {}
+    if (run / "config.json").is_file():
+        try:
+            cfg = json.loads((run / "config.json").read_text())
+        except (OSError, ValueError) as err:
+            raise MonitorError(f"{run / 'config.json'} is unreadable ({err}); re-run `rig train`") from None
+    try:
+        model, spec, extra = load_checkpoint(ckpt)
+    except UserError as err:
+        raise MonitorError(f"cannot load the monitor's model: {err}") from None
+    if spec.get("tactile_kind", "array") != "array" and spec.get("modality") != "visual":
+        raise MonitorError(f"{ckpt}: the live monitor reads XELA array sensors, this model was trained on "
+                           f"{spec.get('tactile_kind')} tactile data")
+    merged = {**extra, **cfg}
+    seq_len = int(_find(merged, "seq_len", "dataset.seq_len", "data.seq_len", default=DEFAULT_SEQ_LEN))
+    threshold = float(_find(merged, "threshold", "monitor.threshold", "decision.threshold",
+                            default=DEFAULT_THRESHOLD))
+    backbone = None
+    pretrained = None
+    if spec.get("modality") in ("visual", "both"):
+        from rig.models.backbones import build_backbone
+        name = _find(merged, "backbone.name", "backbone", default="resnet34")
+        want_id = _find(merged, "backbone.weights_id", "backbone_weights_id", "feature_key.weights_id")
+        weights = backbone_weights or _find(merged, "backbone.weights", "backbone_weights", default=None)
+        if weights == "random":
+            weights = None
+        if weights is None and want_id == "package":     # training fell back to the package's ImageNet weights
+            weights = "package"
+        try:
+            backbone = build_backbone(str(name), weights)
+        except (FileNotFoundError, ValueError, UserError) as err:
+            raise MonitorError(f"cannot build the monitor's {name} backbone: {err}") from None
+        if int(backbone.feature_dim) != int(spec.get("visual_dim") or -1):
+            raise MonitorError(f"{ckpt} expects {spec.get('visual_dim')}-d visual features, the {name} backbone "
+                               f"gives {backbone.feature_dim}: check the run's backbone")
+        if want_id is not None and str(want_id) != backbone.weights_id:
+            raise MonitorError(f"{run} was trained on {name} features with weights {want_id}, the backbone now "
+                               f"loaded has {backbone.weights_id}: pass the same weights (--backbone-weights)")
+        pretrained = bool(getattr(backbone, "pretrained", False))
+    tactile = None
+    if spec.get("modality") in ("tactile", "both"):
+        sensors = _find(merged, "sensors", "tactile.sensors", "dataset.sensors",
+                        default=list(range(int(spec.get("n_sensors", 2)))))
+        if isinstance(sensors, int):
+            sensors = list(range(sensors))
+        if len(sensors) != int(spec.get("n_sensors", 2)):
+            raise MonitorError(f"{run}: config names sensors {sensors}, the model expects "
+                               f"{spec.get('n_sensors')} sensor(s)")
+        tactile = TactileInput(sensors)
+    return MonitorParts(model=model, spec=spec, backbone=backbone, tactile_encoder=tactile, seq_len=seq_len,
+                        threshold=threshold, source=str(run), pretrained=pretrained)
+
+
+# --------------------------------------------------------------------------------------- backbone runners
+
+
+def bf16_native() -> bool:
+    """True when the CPU computes bf16 natively (AVX512-BF16 or AMX); see rig.models.backbones."""
+    try:
+        from rig.models.backbones import bf16_supported
+        return bool(bf16_supported())
+    except ImportError:
+        return False
+
+
+def _channels_last(module: nn.Module) -> nn.Module:
+    m = copy.deepcopy(module)
+    if hasattr(m, "to_channels_last"):
+        m.to_channels_last()
+    else:
+        m.to(memory_format=torch.channels_last)
+    return m.eval()
+
+
+def _runner_candidates(backbone: nn.Module, example: torch.Tensor, mode: str) -> list[tuple[str, Callable]]:
+    """(name, fn(x) -> (N, D) float32) variants to try for `mode`."""
+    native = bf16_native()
+
+    def eager(m):
+        return lambda x: m(x).float()
+
+    def cl(m):
+        return lambda x: m(x.contiguous(memory_format=torch.channels_last)).float()
+
+    def bf16(m):
+        def run(x):
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                return m(x.contiguous(memory_format=torch.channels_last)).float()
+        return run
+
+    if mode == "fp32":
+        return [("eager fp32", eager(backbone))]
+    if mode == "bf16":
+        if not native:
+            warnings.warn("this CPU has no native bf16 (AVX512-BF16/AMX): the monitor runs channels_last fp32",
+                          RuntimeWarning, stacklevel=3)
+            return [("channels_last fp32 (no native bf16)", cl(_channels_last(backbone)))]
+        return [("channels_last bf16-autocast", bf16(_channels_last(backbone)))]
+    cands = [("eager fp32", eager(backbone))]
+    clm = _channels_last(backbone)
+    cands.append(("channels_last fp32", cl(clm)))
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            traced = torch.jit.freeze(torch.jit.trace(clm, example.contiguous(memory_format=torch.channels_last),
+                                                      check_trace=False))
+        cands.append(("channels_last+jit-frozen fp32", cl(traced)))
+    except Exception as err:  # a backbone that cannot be traced simply is not a candidate
+        warnings.warn(f"jit trace of the backbone failed ({type(err).__name__}); not using a frozen graph",
+                      RuntimeWarning, stacklevel=3)
+    if native:
+        cands.append(("channels_last bf16-autocast", bf16(clm)))
+    return cands
+
+
+def _time_runner(fn: Callable, x: torch.Tensor, warm: int = 2, reps: int = 5) -> float:
+    with torch.no_grad():
+        for _ in range(warm):
+            fn(x)
+        ts = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            fn(x)
+            ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) * 1e3
+
+
+# ---------------------------------------------------------------------------------------------- streaming
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What the monitor says after one frame."""
+
+    p_slip: float | None        # None while the window is incomplete (warmup="none")
+    slip: bool | None           # the decision (None with p_slip None)
+    frames_seen: int            # frames pushed since the last reset (held-over gap frames included)
+
+
+class StreamingMonitor:
+    """p(slip) per new frame from a trained run (or MonitorParts), with a ring buffer of per-frame inputs.
+
+    source: a run folder (str/Path), a MonitorParts, or a tuple (model, spec, backbone, tactile_encoder).
+    mode: "fp32" | "bf16" | "fastest" (module docstring). threads: torch.set_num_threads when not None.
+    threshold: overrides the run's; confirm: consecutive frames at or above it before a slip decision.
+    """
+
+    def __init__(self, source, mode: str = "fp32", threads: int | None = None, threshold: float | None = None,
+                 confirm: int = 1, warmup: str = "none", seq_len: int | None = None,
+                 backbone_weights: str | None = None):
+        if mode not in MODES:
+            raise MonitorError(f"monitor mode {mode!r}: choose one of {', '.join(MODES)}")
+        if warmup not in WARMUPS:
+            raise MonitorError(f"monitor warm-up {warmup!r}: choose one of {', '.join(WARMUPS)}")
+        if int(confirm) < 1:
+            raise MonitorError(f"--confirm {confirm}: need at least 1 frame")
+        if isinstance(source, MonitorParts):
+            parts = source
+        elif isinstance(source, tuple):
+            parts = MonitorParts(*source)
+        else:
+            parts = load_run(source, backbone_weights=backbone_weights)
+        self.parts = parts
+        self.model = parts.model.eval()
+        self.spec = dict(parts.spec)
+        self.uses_visual = self.spec.get("modality", "both") in ("visual", "both")
+        self.uses_tactile = self.spec.get("modality", "both") in ("tactile", "both")
+        if self.uses_visual and parts.backbone is None:
+            raise MonitorError("the model uses visual features but no backbone was given")
+        if self.uses_tactile and parts.tactile_encoder is None:
+            raise MonitorError("the model uses tactile input but no tactile encoder was given")
+        self.seq_len = int(seq_len or parts.seq_len)
+        if self.seq_len < 1:
+            raise MonitorError(f"sequence length {self.seq_len}: need at least 1 frame")
+        self.threshold = float(parts.threshold if threshold is None else threshold)
+        if not 0.0 <= self.threshold <= 1.0:
+            raise MonitorError(f"slip threshold {self.threshold}: give a probability between 0 and 1")
+        self.confirm = int(confirm)
+        self.warmup = warmup
+        self.mode = mode
+        if threads is not None:
+            if int(threads) < 1:
+                raise MonitorError(f"--threads {threads}: need at least 1")
+            torch.set_num_threads(int(threads))
+        self.threads = torch.get_num_threads()
+        if parts.preprocess is None and self.uses_visual:
+            from rig.models.backbones import imagenet_preprocess
+            parts.preprocess = imagenet_preprocess
+        self.speed_table: list[tuple[str, float]] = []
+        self.backend = "no visual backbone"
+        self._run_backbone: Callable | None = None
+        if self.uses_visual:
+            self._prepare_backbone()
+        self._vis: collections.deque = collections.deque(maxlen=self.seq_len)
+        self._tac: collections.deque = collections.deque(maxlen=self.seq_len)
+        self._above = 0
+        self._seen = 0
+        self._last_inputs: tuple | None = None
+
+    # ------------------------------------------------------------------------------------------ set-up
+    def _prepare_backbone(self) -> None:
+        example = self.parts.preprocess(np.zeros((1, 240, 320, 3), dtype=np.uint8))
+        cands = _runner_candidates(self.parts.backbone.eval(), example, self.mode)
+        if len(cands) == 1:
+            self.backend, self._run_backbone = cands[0]
+            return
+        timed = [(name, fn, _time_runner(fn, example)) for name, fn in cands]
+        self.speed_table = [(name, ms) for name, _, ms in timed]
+        name, fn, _ = min(timed, key=lambda c: c[2])
+        self.backend, self._run_backbone = name, fn
+
+    @property
+    def description(self) -> str:
+        bb = getattr(self.parts.backbone, "name", type(self.parts.backbone).__name__) if self.uses_visual else "-"
+        return (f"{self.spec.get('arch')}/{self.spec.get('modality')} T={self.seq_len} backbone {bb} "
+                f"[{self.backend}], {self.threads} thread(s), slip if p>={self.threshold:g} x{self.confirm}")
+
+    # ----------------------------------------------------------------------------------------- per frame
+    def reset(self, baseline: np.ndarray | None = None) -> None:
+        """Start a new stream (a new trial): empty buffers; `baseline` = the tactile baseline of this trial."""
+        self._vis.clear()
+        self._tac.clear()
+        self._above = 0
+        self._seen = 0
+        self._last_inputs = None
+        enc = self.parts.tactile_encoder
+        if enc is not None and hasattr(enc, "set_baseline"):
+            enc.set_baseline(baseline)
+
+    def frame_inputs(self, image: np.ndarray | None, tactile_raw: np.ndarray | None) -> tuple:
+        """One frame -> (visual feature (D,) tensor or None, tactile input (S, 3, 4, 4) tensor or None)."""
+        vis = tac = None
+        if self.uses_visual:
+            if image is None:
+                raise ValueError("this model needs the camera image of every frame")
+            x = self.parts.preprocess(np.asarray(image)[None])
+            with torch.no_grad():
+                vis = self._run_backbone(x)[0].detach().float()
+        if self.uses_tactile:
+            if tactile_raw is None:
+                raise ValueError("this model needs the tactile reading of every frame")
+            tac = torch.from_numpy(np.ascontiguousarray(self.parts.tactile_encoder(tactile_raw), dtype=np.float32))
+        return vis, tac
+
+    def _append(self, vis, tac) -> None:
+        if self.warmup == "pad" and self._seen == 0:
+            for _ in range(self.seq_len - 1):
+                self._vis.append(vis)
+                self._tac.append(tac)
+        self._vis.append(vis)
+        self._tac.append(tac)
+        self._seen += 1
+        self._last_inputs = (vis, tac)
+
+    def hold(self, n: int) -> None:
+        """Frames that never reached the monitor (skipped): repeat the last inputs `n` times (zero-order hold)
+        so the window keeps the camera's time axis. No-op before the first frame."""
+        if self._last_inputs is None:
+            return
+        for _ in range(min(int(n), self.seq_len)):
+            self._append(*self._last_inputs)
+
+    def window(self) -> tuple[torch.Tensor | None, torch.Tensor | None] | None:
+        """The current (1, T, D) / (1, T, S, 3, 4, 4) window, or None while it is incomplete."""
+        if len(self._vis) < self.seq_len:
+            return None
+        vis = torch.stack(list(self._vis))[None] if self.uses_visual else None
+        tac = torch.stack(list(self._tac))[None] if self.uses_tactile else None
+        return vis, tac
+
+    def p_slip_window(self, vis: torch.Tensor | None, tac: torch.Tensor | None) -> float:
+        with torch.no_grad():
+            logits = self.model(vis, tac)
+        return float(torch.softmax(logits.float(), dim=1)[0, SLIP_CLASS])
+
+    def push(self, image: np.ndarray | None, tactile_raw: np.ndarray | None) -> StepResult:
+        """Add one frame (RGB uint8 image, raw (S_all, 4, 4, 3) counts) -> p(slip) and the decision."""
+        self._append(*self.frame_inputs(image, tactile_raw))
+        win = self.window()
+        if win is None:
+            return StepResult(None, None, self._seen)
+        p = self.p_slip_window(*win)
+        self._above = self._above + 1 if p >= self.threshold else 0
+        return StepResult(p, self._above >= self.confirm, self._seen)
+
+
+# ------------------------------------------------------------------------------------------ beside a rig
+
+
+class DropOldestQueue:
+    """A bounded queue whose `put` never blocks: when full, the oldest item is discarded (and counted).
+
+    Why drop the oldest: the monitor should always work on the newest frame; a stale frame's decision is
+    worth less than a fresh one, and the producer (the recorder) must never wait for the consumer.
+    """
+
+    def __init__(self, maxsize: int = 2):
+        if maxsize < 1:
+            raise ValueError("queue size must be >= 1")
+        self._items: collections.deque = collections.deque()
+        self._maxsize = int(maxsize)
+        self._cond = threading.Condition()
+        self.dropped = 0
+        self.put_count = 0
+        self.closed = False
+
+    def put(self, item) -> None:
+        with self._cond:
+            if self.closed:
+                return
+            if len(self._items) >= self._maxsize:
+                self._items.popleft()
+                self.dropped += 1
+            self._items.append(item)
+            self.put_count += 1
+            self._cond.notify()
+
+    def get(self, timeout: float) -> object | None:
+        """The oldest item still queued, or None after `timeout` seconds (or once closed and empty)."""
+        deadline = time.monotonic() + max(0.0, timeout)
+        with self._cond:
+            while not self._items:
+                left = deadline - time.monotonic()
+                if self.closed or left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._items.popleft()
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+@dataclass(frozen=True)
+class FrameItem:
+    """One frame as acquisition hands it over: image RGB uint8, tactile raw (S, 4, 4, 3) counts."""
+
+    index: int
+    t_capture: float            # rig clock (simulated time on the simulated rig), seconds
+    image: np.ndarray | None
+    tactile: np.ndarray | None
+    phase: str = ""             # the protocol phase of the frame, for the log
+
+
+@dataclass(frozen=True)
+class _Reset:
+    baseline: np.ndarray | None
+    trial: str
+    generation: int
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """One row of monitor.csv."""
+
+    frame: int
+    t_capture: float
+    t_decision: float
+    latency_ms: float           # decision time - capture time, on the rig clock
+    compute_ms: float           # wall time the monitor spent on this frame
+    p_slip: float | None
+    slip: bool | None
+    skipped_before: int         # frames that never reached the monitor since the previous record
+    phase: str = ""
+
+    CSV_COLUMNS = ("frame", "t_capture", "t_decision", "latency_ms", "compute_ms", "p_slip", "slip",
+                   "skipped_before", "phase")
+
+    def csv_row(self) -> list[str]:
+        return [str(self.frame), f"{self.t_capture:.6f}", f"{self.t_decision:.6f}", f"{self.latency_ms:.3f}",
+                f"{self.compute_ms:.3f}", "" if self.p_slip is None else f"{self.p_slip:.6f}",
+                "" if self.slip is None else str(int(self.slip)), str(self.skipped_before), self.phase]
+
+
+def records_csv(records: list[FrameRecord]) -> str:
+    lines = [",".join(FrameRecord.CSV_COLUMNS)] + [",".join(r.csv_row()) for r in records]
+    return "\n".join(lines) + "\n"
+
+
+class MonitorWorker:
+    """Runs a StreamingMonitor in its own thread, fed by a DropOldestQueue; never blocks the producer.
+
+    `submit(index, t_capture, image, tactile)` is what acquisition calls per frame (O(1), no waiting). The
+    worker logs a FrameRecord per processed frame and counts `skipped` frames (dropped by the queue, or never
+    submitted: detected from gaps in the frame index). Skipped frames are filled into the window by holding the
+    last inputs (StreamingMonitor.hold), so the window keeps the camera's time axis.
+
+    Failures never reach the producer: a model that cannot be loaded is a MonitorError at construction with
+    on_failure="stop", or a worker that starts `failed` (and ignores frames) with on_failure="continue"; an
+    exception during inference marks the worker failed, stores the one-line `error`, and ends its thread.
+    `stop_requested` is True when a failure happened under the "stop" policy: the application should end the
+    collection at the next trial boundary (the current trial is still recorded and kept).
+    """
+
+    def __init__(self, source, *, clock=None, queue_size: int = 2, on_failure: str = "continue",
+                 on_record: Callable[[FrameRecord], None] | None = None, max_records: int = 100_000,
+                 **monitor_kwargs):
+        if on_failure not in FAILURE_POLICIES:
+            raise MonitorError(f"monitor failure policy {on_failure!r}: choose one of {', '.join(FAILURE_POLICIES)}")
+        self.on_failure = on_failure
+        self.clock = clock
+        self.queue = DropOldestQueue(queue_size)
+        self.on_record = on_record
+        self.records: collections.deque[FrameRecord] = collections.deque(maxlen=max_records)
+        self.skipped = 0
+        self.processed = 0
+        self.error: str | None = None
+        self.failed = False
+        self.monitor: StreamingMonitor | None = None
+        self._lock = threading.Lock()
+        self._last_index: int | None = None
+        self._thread: threading.Thread | None = None
+        self._stopping = threading.Event()
+        self._taken = 0              # queue items the worker has handled (frames and resets)
+        self._gen = 0                # trial generation the worker is in
+        self._gen_wanted = 0         # trial generation the producer started last
+        try:
+            self.monitor = source if isinstance(source, StreamingMonitor) else StreamingMonitor(source,
+                                                                                                  **monitor_kwargs)
+        except MonitorError as err:
+            if on_failure == "stop":
+                raise
+            self._fail(str(err))
+
+    # ---------------------------------------------------------------------------------------- producer side
+    def _now(self) -> float:
+        return self.clock.now() if self.clock is not None else time.monotonic()
+
+    def submit(self, index: int, t_capture: float, image: np.ndarray | None, tactile: np.ndarray | None,
+               phase: str = "") -> None:
+        """Hand one frame to the monitor; returns at once (drops the oldest queued frame when full)."""
+        if self.failed:
+            return
+        self.queue.put(FrameItem(int(index), float(t_capture), image, tactile, phase))
+
+    def new_trial(self, baseline: np.ndarray | None = None, trial: str = "") -> None:
+        """Reset the window and the log for a new trial (queued, so it takes effect in order with the frames;
+        until the worker reaches it, the readers below already report the new, empty trial)."""
+        with self._lock:
+            self._gen_wanted += 1
+            gen = self._gen_wanted
+        if not self.failed:
+            self.queue.put(_Reset(None if baseline is None else np.array(baseline, copy=True), trial, gen))
+
+    # ---------------------------------------------------------------------------------------- worker side
+    def start(self) -> "MonitorWorker":
+        if self._thread is None and not self.failed:
+            self._thread = threading.Thread(target=self._loop, name="slip-monitor", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """End the worker (bounded); frames still queued are not processed."""
+        self._stopping.set()
+        self.queue.close()
+        if self._thread is not None:
+            self._thread.join(timeout=timeout_s)
+            self._thread = None
+
+    def __enter__(self) -> "MonitorWorker":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def stop_requested(self) -> bool:
+        return self.failed and self.on_failure == "stop"
+
+    @property
+    def dropped_by_queue(self) -> int:
+        return self.queue.dropped
+
+    def _fail(self, message: str) -> None:
+        self.failed = True
+        self.error = message
+        self.queue.close()
+
+    def _loop(self) -> None:
+        while not self._stopping.is_set():
+            item = self.queue.get(timeout=0.1)
+            if item is None:
+                if self.queue.closed:
+                    return
+                continue
+            if isinstance(item, _Reset):
+                self.monitor.reset(item.baseline)
+                self._last_index = None
+                with self._lock:
+                    self.records.clear()
+                    self.skipped = self.processed = 0
+                    self._gen = item.generation
+                self._taken += 1
+                continue
+            try:
+                self._process(item)
+            except Exception as err:   # reported, never raised into acquisition
+                first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+                self._fail(f"slip monitor failed at frame {item.index}: {type(err).__name__}: {first[:200]}")
+                return
+            finally:
+                self._taken += 1
+
+    def _process(self, item: FrameItem) -> None:
+        gap = 0 if self._last_index is None else max(0, item.index - self._last_index - 1)
+        self._last_index = item.index
+        t0 = time.perf_counter()
+        if gap:
+            self.monitor.hold(gap)
+        res = self.monitor.push(item.image, item.tactile)
+        compute_ms = (time.perf_counter() - t0) * 1e3
+        t_dec = self._now()
+        rec = FrameRecord(item.index, item.t_capture, t_dec, (t_dec - item.t_capture) * 1e3, compute_ms,
+                          res.p_slip, res.slip, gap, item.phase)
+        with self._lock:
+            self.records.append(rec)
+            self.skipped += gap
+            self.processed += 1
+        if self.on_record is not None:
+            self.on_record(rec)
+
+    # ------------------------------------------------------------------------------------------ reading
+    def snapshot(self) -> list[FrameRecord]:
+        """This trial's records so far (empty until the worker has reached the latest new_trial)."""
+        with self._lock:
+            return list(self.records) if self._gen == self._gen_wanted else []
+
+    def records_since(self, n: int) -> list[FrameRecord]:
+        """This trial's records after the first `n` (for a hook that polls)."""
+        return self.snapshot()[n:]
+
+    @property
+    def trial_skipped(self) -> int:
+        with self._lock:
+            return self.skipped if self._gen == self._gen_wanted else 0
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        """Wait (bounded) until every submitted frame has been processed or dropped; True when it has."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.failed or self.queue.put_count <= self._taken + self.queue.dropped:
+                return True
+            time.sleep(0.002)
+        return False
+
+    def summary(self) -> dict:
+        """Per-trial numbers for meta.json and the collection summary."""
+        recs = self.snapshot()
+        lat = [r.latency_ms for r in recs]
+        first_slip = next((r for r in recs if r.slip), None)
+        return {"frames": len(recs), "skipped": self.trial_skipped,
+                "latency_ms_p50": _pct(lat, 50), "latency_ms_p95": _pct(lat, 95),
+                "latency_ms_max": max(lat) if lat else None,
+                "first_slip_frame": None if first_slip is None else first_slip.frame,
+                "first_slip_t": None if first_slip is None else first_slip.t_capture,
+                "failed": self.failed, "error": self.error,
+                "model": None if self.monitor is None else self.monitor.description}
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    return float(np.percentile(values, q)) if values else None
+
+
+def percentile(values, q: float) -> float:
+    """np.percentile or nan for no values (for tables)."""
+    values = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    return float(np.percentile(values, q)) if values else float("nan")

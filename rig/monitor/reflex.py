@@ -1,0 +1,236 @@
+"""The slip reflex: the live monitor as a protocols hook (`rig collect --monitor RUN --on-slip log|stop|regrasp`).
+
+How it plugs in (protocols/hooks.py): at `on_trial_start` it subscribes to the trial's recorder (a bounded
+drop-oldest queue: the recorder never waits for us) and a feeder thread hands each live frame (image, latest
+reading of each sensor, phase) to a MonitorWorker, which runs the model in its own thread. `on_frame`, called
+by the grasp routine from its own thread, only reads the decisions the worker has made so far and answers:
+
+* log: never acts; every slip decision is still logged as an event.
+* stop: "stop" at the first slip decision in an active phase (the routine halts the lift).
+* regrasp: "regrasp" at a slip decision (the routine closes the gripper by `regrasp_step_mm` further while the
+  lift goes on), at most `max_regrasps` times per trial, with `refractory_frames` frames between two regrasps
+  so one slip episode, still inside the model's window, does not fire again at once. Past the limit: logged.
+
+Active phases (default: "lift") are where the reflex may act; frames from the pre-roll on feed the window so it
+is full when the lift starts. Every reflex event goes into the trial context's events and into the meta
+returned by `on_trial_end` ("monitor": per-trial summary with the decisions, delays and events); the per-frame
+log is written as `monitor.csv` beside the trial (through the trial's writer when the context offers one,
+otherwise via `write_pending(trial_dir)` after the commit).
+
+Failures: the worker never raises into the routine. With on_failure="stop", a failed monitor raises
+MonitorError at the next `place_object`, i.e. before the next trial starts: the trial in progress is
+recorded and committed as usual, and the collection ends with a one-line error.
+"""
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from protocols.hooks import Hooks, TrialContext
+from rig.monitor.engine import FrameRecord, MonitorError, MonitorWorker, records_csv
+
+ON_SLIP = ("log", "stop", "regrasp")
+MONITOR_CSV = "monitor.csv"
+
+
+def tactile_from_live(readings: list, n_sensors: int | None = None) -> np.ndarray | None:
+    """The latest reading of each sensor (TactileSample or None) -> (S, 4, 4, 3) uint16, or None if one is
+    still missing (no reading yet at the first frames)."""
+    if not readings or any(r is None for r in readings):
+        return None
+    return np.stack([np.asarray(r.xyz, dtype=np.uint16) for r in readings])
+
+
+class SlipReflex(Hooks):
+    """The monitor hook. `worker`: a MonitorWorker (not started; the reflex starts and stops it)."""
+
+    def __init__(self, worker: MonitorWorker, on_slip: str = "log", *, regrasp_step_mm: float = 2.0,
+                 max_regrasps: int = 3, refractory_frames: int = 6, active_phases: tuple[str, ...] = ("lift",),
+                 drain_timeout_s: float = 2.0, subscribe_size: int = 2):
+        if on_slip not in ON_SLIP:
+            raise MonitorError(f"--on-slip {on_slip!r}: choose one of {', '.join(ON_SLIP)}")
+        if regrasp_step_mm <= 0 or max_regrasps < 0:
+            raise MonitorError("regrasp step must be > 0 mm and the regrasp limit >= 0")
+        self.worker = worker
+        self.on_slip = on_slip
+        self.regrasp_step_mm = float(regrasp_step_mm)
+        self.max_regrasps = int(max_regrasps)
+        self.refractory_frames = int(refractory_frames)
+        self.active_phases = tuple(active_phases)
+        self.drain_timeout_s = drain_timeout_s
+        self.subscribe_size = subscribe_size
+        self.events: list[dict] = []
+        self.pending_csv: str | None = None
+        self.trials: list[dict] = []            # one summary per finished trial
+        self._seen = 0
+        self._stopped = False
+        self._regrasps = 0
+        self._last_action_frame: int | None = None
+        self._feeder: threading.Thread | None = None
+        self._sub = None
+        self._phase_of: dict[int, str] = {}
+        self._started = False
+        self._closing = False
+
+    # -------------------------------------------------------------------------------------------- hooks
+    def place_object(self, object: str, trial_label: str) -> None:
+        if self.worker.stop_requested:
+            raise MonitorError(f"collection stopped: {self.worker.error} (the monitor's failure policy is "
+                               f"'stop'; earlier trials are saved)")
+
+    def on_trial_start(self, ctx: TrialContext) -> None:
+        self.events = []
+        self.pending_csv = None
+        self._seen = 0
+        self._stopped = False
+        self._regrasps = 0
+        self._last_action_frame = None
+        try:                                     # let the routine close by our step (protocols may read it)
+            ctx.regrasp_step_mm = self.regrasp_step_mm
+        except AttributeError:
+            pass
+        if self.worker.failed:
+            self._event(ctx, None, "monitor unavailable", self.worker.error)
+            return
+        if not self._started:
+            self.worker.start()
+            self._started = True
+        recorder = ctx.recorder
+        baseline = None
+        if recorder is not None:
+            try:
+                baseline = recorder.devices.tactile.baseline()
+            except Exception:                    # no baseline yet: the encoder takes the first reading
+                baseline = None
+        self.worker.new_trial(baseline, ctx.trial_label)
+        if recorder is not None:
+            self._sub = recorder.subscribe(maxsize=self.subscribe_size)
+            self._feeder = threading.Thread(target=self._feed, args=(self._sub,), name="slip-monitor-feed",
+                                            daemon=True)
+            self._feeder.start()
+
+    def _feed(self, sub) -> None:
+        """Recorder subscription -> worker queue (both drop the oldest; this thread only copies references)."""
+        while True:
+            item = sub.get(timeout=0.5)
+            if item is None:
+                if sub.closed:
+                    return
+                continue
+            tac = tactile_from_live(item.tactile)
+            if tac is None:
+                continue
+            row = item.row
+            self.worker.submit(row["frame"], item.frame.t_host, item.frame.image, tac, row.get("phase", ""))
+
+    def on_frame(self, ctx: TrialContext, row: dict) -> str | None:
+        if self.worker.failed:
+            if not any(e["what"] == "monitor failed" for e in self.events):
+                self._event(ctx, row.get("frame"), "monitor failed", self.worker.error)
+            return None
+        new = self.worker.records_since(self._seen)
+        self._seen += len(new)
+        action = None
+        for rec in new:
+            a = self._consider(ctx, rec)
+            if a is not None and action is None:
+                action = a
+        return action
+
+    def _consider(self, ctx: TrialContext, rec: FrameRecord) -> str | None:
+        if not rec.slip:
+            return None
+        active = rec.phase in self.active_phases and not self._closing
+        what = "slip decision" + ("" if active else f" (phase {rec.phase or '?'}, not acted on)")
+        if self._closing:
+            what = f"slip decision (phase {rec.phase or '?'}, after the trial's last served frame)"
+        if not active or self.on_slip == "log":
+            self._event(ctx, rec.frame, what, f"p={rec.p_slip:.3f}")
+            return None
+        if self.on_slip == "stop":
+            if self._stopped:
+                return None
+            self._stopped = True
+            self._event(ctx, rec.frame, "reflex stop", f"p={rec.p_slip:.3f}")
+            return "stop"
+        if self._last_action_frame is not None and rec.frame - self._last_action_frame < self.refractory_frames:
+            return None
+        if self._regrasps >= self.max_regrasps:
+            self._event(ctx, rec.frame, "slip decision (regrasp limit reached)", f"p={rec.p_slip:.3f}")
+            self._last_action_frame = rec.frame
+            return None
+        self._regrasps += 1
+        self._last_action_frame = rec.frame
+        self._event(ctx, rec.frame, f"reflex regrasp {self._regrasps}/{self.max_regrasps}",
+                    f"p={rec.p_slip:.3f}, close {self.regrasp_step_mm:g} mm")
+        return "regrasp"
+
+    def _event(self, ctx: TrialContext | None, frame, what: str, detail: str | None) -> None:
+        ev = {"frame": frame, "what": what, "detail": detail or ""}
+        self.events.append(ev)
+        if ctx is not None:
+            t = None
+            rec = ctx.recorder
+            if rec is not None and getattr(rec, "clock", None) is not None:
+                t = round(rec.clock.now(), 4)
+            ctx.events.append([t, f"monitor: {what}" + (f" at frame {frame}" if frame is not None else "")
+                               + (f" ({detail})" if detail else "")])
+
+    def on_trial_end(self, ctx: TrialContext) -> dict:
+        if self._feeder is not None:
+            if self._sub is not None:
+                self._sub.close()
+            self._feeder.join(timeout=self.drain_timeout_s)
+            self._feeder = None
+        if not self.worker.failed:
+            self.worker.wait_idle(self.drain_timeout_s)
+        self._closing = True                     # decisions that came after the last served frame: logged
+        try:
+            self.on_frame(ctx, {})
+        finally:
+            self._closing = False
+        recs = self.worker.snapshot()
+        summary = self.worker.summary()
+        first = next((r for r in recs if r.slip and r.phase in self.active_phases), None)
+        summary.update({
+            "on_slip": self.on_slip,
+            "first_active_slip_frame": None if first is None else first.frame,
+            "first_active_slip_t": None if first is None else first.t_capture,
+            "first_active_slip_decision_t": None if first is None else first.t_decision,
+            "regrasps": self._regrasps, "stopped": self._stopped,
+            "events": list(self.events),
+        })
+        self.pending_csv = records_csv(recs)
+        if self._write_with_context(ctx, self.pending_csv):
+            self.pending_csv = None
+        self.trials.append({"trial": ctx.trial_label, **{k: v for k, v in summary.items() if k != "events"}})
+        return {"monitor": summary}
+
+    # --------------------------------------------------------------------------------------- monitor.csv
+    def _write_with_context(self, ctx: TrialContext, text: str) -> bool:
+        """Write monitor.csv into the trial being recorded, if the context offers a way (writer or method)."""
+        data = text.encode()
+        write = getattr(ctx, "write_extra", None)
+        if write is None:
+            writer = getattr(ctx, "writer", None)
+            write = getattr(writer, "write_extra", None)
+        if write is None:
+            return False
+        write(MONITOR_CSV, data)
+        return True
+
+    def write_pending(self, trial_dir: str | Path) -> Path | None:
+        """After the commit: put the last trial's monitor.csv beside it (when the context could not)."""
+        if self.pending_csv is None:
+            return None
+        path = Path(trial_dir) / MONITOR_CSV
+        tmp = path.with_name(MONITOR_CSV + ".tmp")
+        tmp.write_text(self.pending_csv)
+        tmp.replace(path)
+        self.pending_csv = None
+        return path
+
+    def close(self) -> None:
+        self.worker.stop()

@@ -1,0 +1,178 @@
+"""The slip reflex hook: log / stop at the first slip decision / regrasp up to the limit, monitor.csv, and a
+failing monitor that never disturbs the trial. A fake recorder feeds the real recorder Subscription; the model
+is a stand-in whose p(slip) is written into the tactile reading, so the test decides when slip happens."""
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from drivers.types import ColorFrame, TactileSample
+from protocols.hooks import TrialContext
+from protocols.recorder import LiveFrame, Subscription
+from rig.monitor.engine import MonitorError, MonitorParts, MonitorWorker, StreamingMonitor
+from rig.monitor.reflex import MONITOR_CSV, SlipReflex
+
+
+class PFromTactile(nn.Module):
+    """p(slip) = the last frame's first tactile value."""
+
+    def forward(self, visual, tactile):
+        p = tactile[:, -1, 0, 0, 0, 0].clamp(1e-6, 1 - 1e-6)
+        return torch.stack([torch.log(p), torch.log(1 - p)], dim=1)
+
+
+class Broken(nn.Module):
+    def forward(self, visual, tactile):
+        raise RuntimeError("inference exploded")
+
+
+def _encoder(raw):
+    return np.full((1, 3, 4, 4), float(raw[0, 0, 0, 0]) / 1000.0, dtype=np.float32)
+
+
+def _worker(model=None, **kw):
+    parts = MonitorParts(model or PFromTactile(), {"arch": "stub", "modality": "tactile"}, None, _encoder,
+                         seq_len=2)
+    return MonitorWorker(StreamingMonitor(parts, threshold=0.5), queue_size=64, **kw)
+
+
+class FakeRecorder:
+    def __init__(self):
+        self.subs = []
+        self.clock = SimpleNamespace(now=time.monotonic)
+        self.devices = SimpleNamespace(tactile=SimpleNamespace(baseline=lambda: np.zeros((2, 4, 4, 3))))
+
+    def subscribe(self, maxsize=8):
+        sub = Subscription(maxsize=64)
+        self.subs.append(sub)
+        return sub
+
+
+class Writer:
+    def __init__(self):
+        self.files = {}
+
+    def write_extra(self, relpath, data):
+        self.files[relpath] = data
+
+
+def _live(i, p, phase):
+    xyz = np.full((4, 4, 3), int(round(p * 1000)), dtype=np.uint16)
+    tac = [TactileSample(0.0, 0.0, i, s, xyz) for s in (0, 1)]
+    frame = ColorFrame(t_host=time.monotonic(), t_device_ms=i * 33.3, seq=i, image=np.zeros((4, 4, 3), np.uint8))
+    return LiveFrame(row={"frame": i, "t": frame.t_host, "phase": phase}, frame=frame, tactile=tac)
+
+
+def _run_trial(reflex, script, ctx=None):
+    """Run one trial: script = [(p, phase)] per frame. Returns (ctx, actions per frame, trial-end meta)."""
+    rec = FakeRecorder()
+    ctx = ctx or TrialContext(object="cup", trial_label="trial_000", commanded_width_mm=40.0, backend="mock")
+    ctx.recorder = rec
+    reflex.place_object("cup", ctx.trial_label)
+    reflex.on_trial_start(ctx)
+    actions = []
+    for i, (p, phase) in enumerate(script):
+        item = _live(i, p, phase)
+        rec.subs[0].put(item)
+        # Let the worker catch up, as the routine's 10 ms polls would between frames.
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and not reflex.worker.failed and \
+                len(reflex.worker.snapshot()) < max(0, i):
+            time.sleep(0.001)
+        time.sleep(0.002)
+        actions.append(reflex.on_frame(ctx, item.row))
+    for sub in rec.subs:
+        sub.close()
+    meta = reflex.on_trial_end(ctx)
+    return ctx, actions, meta
+
+
+def test_stop_at_the_first_slip_decision_in_the_lift():
+    reflex = SlipReflex(_worker(), on_slip="stop")
+    script = [(0.9, "pre")] * 4 + [(0.1, "lift")] * 5 + [(0.9, "lift")] * 6
+    try:
+        ctx, actions, meta = _run_trial(reflex, script)
+    finally:
+        reflex.close()
+    assert actions.count("stop") == 1
+    assert set(actions) <= {None, "stop"}
+    m = meta["monitor"]
+    assert m["stopped"] and m["first_active_slip_frame"] == 9
+    stops = [e for e in m["events"] if e["what"] == "reflex stop"]
+    assert len(stops) == 1 and stops[0]["frame"] == 9
+    # Slip decisions outside the active phase are logged but never acted on.
+    assert any("not acted on" in e["what"] for e in m["events"])
+    assert any("monitor: reflex stop at frame 9" in ev[1] for ev in ctx.events)
+
+
+def test_regrasp_up_to_the_limit_with_a_refractory_gap():
+    reflex = SlipReflex(_worker(), on_slip="regrasp", max_regrasps=2, refractory_frames=3, regrasp_step_mm=1.5)
+    script = [(0.2, "settle")] * 3 + [(0.95, "lift")] * 14
+    try:
+        ctx, actions, meta = _run_trial(reflex, script)
+    finally:
+        reflex.close()
+    assert actions.count("regrasp") == 2 and "stop" not in actions
+    m = meta["monitor"]
+    regr = [e["frame"] for e in m["events"] if e["what"].startswith("reflex regrasp")]
+    assert regr == [3, 6]
+    assert m["regrasps"] == 2
+    assert any("limit reached" in e["what"] for e in m["events"])
+    assert ctx.regrasp_step_mm == 1.5
+
+
+def test_log_only_never_acts_and_monitor_csv_goes_beside_the_trial(tmp_path):
+    reflex = SlipReflex(_worker(), on_slip="log")
+    ctx = TrialContext(object="cup", trial_label="trial_001", commanded_width_mm=40.0, backend="mock")
+    writer = Writer()
+    ctx.writer = writer
+    script = [(0.1, "lift")] * 3 + [(0.8, "lift")] * 4
+    try:
+        _, actions, meta = _run_trial(reflex, script, ctx)
+    finally:
+        reflex.close()
+    assert actions == [None] * len(script)
+    assert meta["monitor"]["first_active_slip_frame"] == 3
+    lines = writer.files[MONITOR_CSV].decode().splitlines()
+    assert lines[0].split(",")[:7] == ["frame", "t_capture", "t_decision", "latency_ms", "compute_ms", "p_slip",
+                                       "slip"]
+    assert len(lines) == 1 + len(script)
+    rows = [ln.split(",") for ln in lines[1:]]
+    assert rows[0][5] == "" and rows[0][6] == ""           # window of 2 not full at the first frame
+    assert [r[6] for r in rows[1:]] == ["0", "0", "1", "1", "1", "1"]
+    assert float(rows[4][5]) == pytest.approx(0.8, abs=1e-3)
+    # Without a writer in the context, monitor.csv is written after the commit.
+    reflex2 = SlipReflex(_worker(), on_slip="log")
+    try:
+        _run_trial(reflex2, script)
+    finally:
+        reflex2.close()
+    path = reflex2.write_pending(tmp_path)
+    assert path == tmp_path / MONITOR_CSV and len(path.read_text().splitlines()) == 1 + len(script)
+
+
+@pytest.mark.parametrize("policy", ["continue", "stop"])
+def test_failing_monitor_never_disturbs_the_trial(policy):
+    reflex = SlipReflex(_worker(Broken(), on_failure=policy), on_slip="stop")
+    try:
+        ctx, actions, meta = _run_trial(reflex, [(0.9, "lift")] * 6)
+        assert actions == [None] * 6                       # the trial goes on, untouched
+        assert meta["monitor"]["failed"] and "inference exploded" in meta["monitor"]["error"]
+        assert any("monitor failed" in ev[1] for ev in ctx.events)
+        if policy == "stop":
+            with pytest.raises(MonitorError, match="collection stopped.*inference exploded"):
+                reflex.place_object("cup", "trial_001")
+        else:
+            reflex.place_object("cup", "trial_001")     # carries on without the monitor
+    finally:
+        reflex.close()
+
+
+def test_bad_reflex_options_are_refused():
+    with pytest.raises(MonitorError, match="--on-slip"):
+        SlipReflex(_worker(), on_slip="panic")
