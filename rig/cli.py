@@ -13,6 +13,17 @@ from rig.errors import UserError
 COMMAND_MODULES = [
     "rig.commands.devices",
     "rig.commands.config_cmd",
+    "rig.commands.calibrate",
+    "rig.commands.collect",
+    "rig.commands.sim_collect",
+    "rig.commands.demo",
+    "rig.commands.import_cmd",
+    "rig.commands.dataset",
+    "rig.commands.train",
+    "rig.commands.evaluate",
+    "rig.commands.tactile_probe",
+    "rig.commands.monitor",
+    "rig.commands.bench",
 ]
 
 
@@ -30,9 +41,10 @@ def expected_errors() -> tuple[type[BaseException], ...]:
     """Exceptions that are the user's to fix, printed as one line (imported lazily: the CLI starts fast)."""
     from drivers.errors import DeviceError
     from mock.catalog import CatalogError
+    from protocols.hooks import ProtocolError
     from protocols.trial_files import TrialFormatError
     from rig.config import ConfigError
-    return (UserError, DeviceError, ConfigError, CatalogError, TrialFormatError)
+    return (UserError, DeviceError, ConfigError, CatalogError, TrialFormatError, ProtocolError)
 
 
 def main(argv: list[str] | None = None) -> int:
