@@ -112,7 +112,7 @@ def test_slow_frames_are_counted_from_timestamp_gaps(rig):
     camera.start()
     _read(camera, 3)
     device.slow_frames(3)                                 # 10 Hz, consecutive frame numbers
-    frames = _read(camera, 6)
+    frames = _read(camera, 15)                            # frames rendered before the change may be buffered
     assert all(b.seq - a.seq == 1 for a, b in zip(frames, frames[1:]))
     extra = camera.describe().extra
     assert extra["dropped_by_number"] == 0 and extra["dropped_by_time"] >= 8
