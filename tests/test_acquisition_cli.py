@@ -29,8 +29,8 @@ def calibrated(data, catalog, name):
     return tomllib.loads((data / "objects.toml").read_text())[name]
 
 
-def test_calibration_finds_the_analytic_critical_opening(tmp_path, acceptance_catalog):
-    name = "heavy_jar"
+@pytest.mark.parametrize("name", ["light_box", "heavy_jar", "slippery_ball", "soft_toy"])
+def test_calibration_finds_the_analytic_critical_opening(tmp_path, acceptance_catalog, name):
     entry = calibrated(tmp_path, acceptance_catalog, name)
     analytic = load_catalog(acceptance_catalog)[name].critical_opening_mm()
     assert abs(entry["critical_width_mm"] - analytic) <= 0.5
