@@ -94,8 +94,14 @@ def _run_hardware(cfg: dict, args) -> int:
         tac.start()
         try:
             HOST_CLOCK.sleep(min(args.seconds, 2.0))
-            for info in tac.describe():
-                print(_line(info))
+            for i, info in enumerate(tac.describe()):
+                if tac.stats[i].received == 0:
+                    problems += 1
+                    print(f"tactile   MISSING: no readings from controller {tac.layout.controller_ids[i]} on "
+                          f"{info.address} in {min(args.seconds, 2.0):g} s: check the sensor's power and cable, "
+                          f"then `rig tactile-probe` for the IDs on the bus")
+                else:
+                    print(_line(info))
         finally:
             tac.stop()
     except DeviceError as exc:

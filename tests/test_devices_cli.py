@@ -1,0 +1,34 @@
+"""`rig devices`: the simulated rig's streams at their rates; on 'hardware' that is not there, a verdict per
+missing device within a bounded time (loopback and a virtual bus only: no traffic leaves this machine)."""
+import re
+import time
+
+from rig.cli import main
+
+
+def test_devices_mock_shows_every_device_with_rates(capsys):
+    assert main(["devices", "--mock", "--sim-speed", "max", "--seconds", "2"]) == 0
+    out = capsys.readouterr().out
+    lines = [l for l in out.splitlines() if l.startswith(("arm", "camera", "tactile"))]
+    assert [l.split()[0] for l in lines] == ["arm", "camera", "tactile", "tactile"]
+    cam = float(re.search(r"measured ([\d.]+) Hz", lines[1]).group(1))
+    assert abs(cam - 30.0) / 30.0 < 0.01
+    for line in lines[2:]:
+        rate = float(re.search(r"measured ([\d.]+) Hz \(", line).group(1))
+        assert abs(rate - 100.0) / 100.0 < 0.05
+    assert "verdict: all devices present" in out
+
+
+def test_devices_without_hardware_names_what_is_missing(tmp_path, capsys):
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text('[arm]\nip = "127.0.0.213"\nconnect_timeout_s = 2.0\n'
+                   '[tactile]\ninterface = "virtual"\nchannel = "rig-devices-test-silent"\n')
+    t0 = time.monotonic()
+    code = main(["devices", "--config", str(cfg), "--seconds", "1"])
+    elapsed = time.monotonic() - t0
+    out = capsys.readouterr().out
+    assert code == 1 and elapsed < 15
+    assert re.search(r"^arm +MISSING: xArm at 127\.0\.0\.213 unreachable", out, re.M)
+    assert re.search(r"^camera +MISSING: no RealSense camera", out, re.M)
+    assert len(re.findall(r"^tactile +MISSING: no readings from controller", out, re.M)) == 2
+    assert "verdict: 4 device(s) missing" in out
