@@ -87,6 +87,9 @@ class GraspTruth:
     max_rel_disp_mm: float = 0.0
     object_lift_mm: float = 0.0       # object height at the top of the lift
     series: list = field(default_factory=list)   # (t, rel_disp_mm, object_z_mm, pad_bottom_z_mm, slipping)
+    ep_pad_start: float | None = None   # pad height when the gripper was commanded closed
+    ep_pad_top: float | None = None     # highest pad height while closed (the top of the lift)
+    ep_oz_top: float = 0.0              # object height at that moment
 
     SLIP_THRESHOLD_MM = 2.0
 
@@ -196,7 +199,6 @@ class World:
         self._last_series_t = -math.inf
         self._truth = GraspTruth(friction=obj.friction, critical_width_mm=obj.critical_opening_mm())
         self._mu = obj.friction
-        self._top_pad_z = -math.inf
         self._task = None
         self._snapshot: WorldSnapshot
         self._step_locked(clock.now())
@@ -229,7 +231,6 @@ class World:
             self._contact_ref = None
             self._prev_contact = False
             self._last_series_t = -math.inf
-            self._top_pad_z = -math.inf
             self._truth = GraspTruth(friction=self._mu, critical_width_mm=self.obj.critical_opening_mm(self._mu))
             self.grasps_placed += 1
 
@@ -342,19 +343,27 @@ class World:
                                              between=between, stalled=stalled)
 
     def _update_truth(self, t, in_contact, vf, pad_z, rel, slipping, slip_speed) -> None:
+        """The grasp episode runs while the gripper is commanded closed on the object (target below its
+        width), contact or not: the lift's top is the highest pad position in it, and the object's
+        displacement relative to the fingers there decides `slipped` (a grasp that never touched the object
+        left it behind: a slip too)."""
         tr = self._truth
-        if in_contact and vf > 1e-3 and tr.lift_start_t is None:
-            tr.lift_start_t = t
-        if tr.lift_start_t is not None and in_contact:
-            if tr.top_t is None or pad_z >= self._top_pad_z - 1e-9:
-                if tr.top_t is None or pad_z > self._top_pad_z + 1e-9:
-                    tr.top_t = t
-                self._top_pad_z = pad_z
-                tr.rel_disp_at_top_mm = rel
-                tr.object_lift_mm = self._oz
-            if slipping and slip_speed > 1.0 and vf > 0 and tr.slip_onset_t is None:
-                tr.slip_onset_t = t
-            tr.max_rel_disp_mm = max(tr.max_rel_disp_mm, rel)
+        grasping = self.gripper.target < self.obj.width_mm
+        if grasping:
+            if tr.ep_pad_start is None:
+                tr.ep_pad_start, tr.ep_pad_top, tr.ep_oz_top = pad_z, pad_z, self._oz
+            if vf > 1e-3 and tr.lift_start_t is None:
+                tr.lift_start_t = t
+                if not in_contact and tr.slip_onset_t is None:
+                    tr.slip_onset_t = t                  # no hold at all: the object stays from the start
+            if pad_z > tr.ep_pad_top + 1e-9:
+                tr.ep_pad_top, tr.ep_oz_top, tr.top_t = pad_z, self._oz, t
+                tr.rel_disp_at_top_mm = (tr.ep_pad_top - tr.ep_pad_start) - tr.ep_oz_top
+                tr.object_lift_mm = tr.ep_oz_top
+            if tr.lift_start_t is not None and in_contact:
+                if slipping and slip_speed > 1.0 and vf > 0 and tr.slip_onset_t is None:
+                    tr.slip_onset_t = t
+                tr.max_rel_disp_mm = max(tr.max_rel_disp_mm, rel)
         if tr.contact_t is not None and t - self._last_series_t >= self._series_dt - 1e-9:
             self._last_series_t = t
             tr.series.append((round(t, 4), round(rel, 4), round(self._oz, 4), round(pad_z, 4), bool(slipping)))

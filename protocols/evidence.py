@@ -131,7 +131,7 @@ def find_fingers(frames: list[np.ndarray]) -> dict | None:
 
 # ---------------------------------------------------------------------------------------------------- image
 def image_cue(frames: list[np.ndarray], phases: list[str], gripper_mm: list[float], px_per_mm_full: float,
-              image_scale: float = 1.0, pad_rows_full: list | None = None) -> dict:
+              image_scale: float = 1.0, pad_rows_full: list | None = None, axis_x_full: float = 0.0) -> dict:
     seg = _segment(phases)
     out = {"image_displacement_mm": None, "image_displacement_max_mm": None, "image_reliable": False,
            "image_px_per_mm": None, "image_min_score": None, "fingers": None}
@@ -144,7 +144,15 @@ def image_cue(frames: list[np.ndarray], phases: list[str], gripper_mm: list[floa
         out["image_note"] = "too few lift frames"
         return out
     h_img, w_img = lift_frames[0].shape
-    fingers = find_fingers(lift_frames)
+    g_start = gripper_mm[first] if first < len(gripper_mm) else float("nan")
+    if axis_x_full and px_per_mm_full and px_per_mm_full > 0 and g_start == g_start:
+        # A known camera mount: the fingers' inner faces sit at the gripper axis +- half the opening.
+        half = g_start / 2.0 * px_per_mm_full * image_scale
+        xc = axis_x_full * image_scale
+        fingers = {"x_left": int(round(xc - half)), "x_right": int(round(xc + half)), "top": h_img // 4,
+                   "bottom": 3 * h_img // 4, "source": "config mount"}
+    else:
+        fingers = find_fingers(lift_frames)
     if fingers is None or fingers["x_right"] - fingers["x_left"] < 8:
         fingers = {"x_left": int(w_img * 0.35), "x_right": int(w_img * 0.65), "top": h_img // 4,
                    "bottom": 3 * h_img // 4, "fallback": True}
@@ -265,7 +273,7 @@ def compute_evidence(gray_frames: list[np.ndarray], phases: list[str], gripper_m
                      tactile: np.ndarray, baseline: np.ndarray, ecfg: dict, image_scale: float = 1.0) -> dict:
     """Evidence dict for meta.json: the cues, their sub-labels, the combined label and the rule used."""
     img = image_cue(gray_frames, phases, gripper_mm, ecfg["px_per_mm"], image_scale,
-                    ecfg.get("pad_rows") or None)
+                    ecfg.get("pad_rows") or None, ecfg.get("gripper_axis_x", 0.0))
     tac = tactile_cue(tactile, baseline, phases)
     ev = {**img, **tac}
     disp = img["image_displacement_mm"]

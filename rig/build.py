@@ -135,6 +135,7 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
     from mock.world import Geometry
 
     s, p = cfg["sim"], cfg["protocol"]
+    _fill_sim_mount_calibration(cfg)
     if object_spec is None:
         catalog = load_catalog(s["catalog"] or None)
         object_spec = next(iter(catalog.values()))
@@ -176,14 +177,18 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
     return BuiltRig(devices=devices, cfg=cfg, sim=sim, _stack=stack)
 
 
-def data_dir_writable(path: Path) -> Path:
-    """Create DATA if needed and prove it is writable before any motion or recording starts."""
-    path = Path(path)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".write-test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as exc:
-        raise UserError(f"data folder {path} is not writable ({exc.strerror}); pass --data DIR") from None
-    return path
+def _fill_sim_mount_calibration(cfg: dict) -> None:
+    """The simulated camera's mount, as a lab would measure it once on its rig: px/mm at the finger plane, the
+    gripper's centre column and the pad rows, in output-image pixels (from the renderer's camera model, the
+    crop and the resize). Only keys left at their "detect" defaults are filled in."""
+    from mock.render import finger_layout
+    c, e = cfg["camera"], cfg["evidence"]
+    x, y, w, h = c["crop"]
+    sx, sy = c["out_width"] / w, c["out_height"] / h
+    lay = finger_layout(c["width"], c["height"], 0.0)
+    if not e["px_per_mm"]:
+        e["px_per_mm"] = round(lay.px_per_mm * sx, 4)
+    if not e["gripper_axis_x"]:
+        e["gripper_axis_x"] = round((lay.centre_u - x) * sx, 2)
+    if not e["pad_rows"]:
+        e["pad_rows"] = [round((lay.pad_top_v - y) * sy, 1), round((lay.pad_bottom_v - y) * sy, 1)]

@@ -80,3 +80,11 @@ def test_friction_jitter_draws_a_new_friction_per_grasp():
     world_b = World(replace(spec, friction_jitter=0.05), SimClock(speed=math.inf), seed=3)
     world_b.place_object()
     assert world_b.truth(series=False)["friction"] == draws[0]
+
+
+def test_a_grasp_that_never_touches_the_object_is_a_slip():
+    spec = replace(CATALOG["can"], friction_jitter=0.0, height_mm=200.0)
+    _, _, truth = run_grasp(spec, spec.width_mm + 2.0)
+    assert truth["slipped"] and truth["object_lift_mm"] == 0.0
+    assert truth["rel_disp_at_top_mm"] == pytest.approx(30.0, abs=0.01)
+    assert truth["slip_onset_t"] is not None and truth["slip_onset_t"] == truth["lift_start_t"]
