@@ -200,6 +200,7 @@ class World:
         self._truth = GraspTruth(friction=obj.friction, critical_width_mm=obj.critical_opening_mm())
         self._mu = obj.friction
         self._task = None
+        self._prev_target, self._episode_open = self.gripper.target, False
         self._snapshot: WorldSnapshot
         self._step_locked(clock.now())
 
@@ -231,6 +232,7 @@ class World:
             self._contact_ref = None
             self._prev_contact = False
             self._last_series_t = -math.inf
+            self._prev_target, self._episode_open = self.gripper.target, False
             self._truth = GraspTruth(friction=self._mu, critical_width_mm=self.obj.critical_opening_mm(self._mu))
             self.grasps_placed += 1
 
@@ -343,15 +345,22 @@ class World:
                                              between=between, stalled=stalled)
 
     def _update_truth(self, t, in_contact, vf, pad_z, rel, slipping, slip_speed) -> None:
-        """The grasp episode runs while the gripper is commanded closed on the object (target below its
-        width), contact or not: the lift's top is the highest pad position in it, and the object's
+        """The grasp episode runs from the closing command to the release, contact or not: the lift's top is the highest pad position in it, and the object's
         displacement relative to the fingers there decides `slipped` (a grasp that never touched the object
         left it behind: a slip too)."""
         tr = self._truth
-        grasping = self.gripper.target < self.obj.width_mm
-        if grasping:
-            if tr.ep_pad_start is None:
+        # A closing command opens an episode (unless a lift is already under way: a regrasp closes further
+        # mid-lift); an opening command ends it.
+        target = self.gripper.target
+        if target > self._prev_target + 1e-9:
+            self._episode_open = False
+        elif target < self._prev_target - 1e-9:
+            if not self._episode_open or tr.ep_pad_top is None or tr.ep_pad_top <= tr.ep_pad_start + 1e-6:
                 tr.ep_pad_start, tr.ep_pad_top, tr.ep_oz_top = pad_z, pad_z, self._oz
+                self._episode_open = True
+        self._prev_target = target
+        grasping = self._episode_open
+        if grasping:
             if vf > 1e-3 and tr.lift_start_t is None:
                 tr.lift_start_t = t
                 if not in_contact and tr.slip_onset_t is None:

@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "rig.commands.dataset",
     "rig.commands.train",
     "rig.commands.evaluate",
+    "rig.commands.experiment",
     "rig.commands.tactile_probe",
     "rig.commands.monitor",
     "rig.commands.bench",

@@ -5,7 +5,8 @@ A dataset is a folder:
 ```
 DATASET/manifest.json      what `build_dataset` wrote: source DATA folder, seq_len, label source, tactile
                            encoding, object -> split, one row per trial and per window
-DATASET/cache/<key>/       frozen-backbone features, one .npy per trial (rig.features)
+DATASET/cache/<key>/       frozen-backbone features, one .npz per trial (rig.features); datasets built over
+                           the same DATA may share one cache folder elsewhere (manifest "cache_root")
 ```
 
 The manifest only points at trial files; the raw frames and raw tactile counts stay where acquisition wrote
@@ -52,6 +53,7 @@ class ArrayTactile:
     """XELA 4x4x3 arrays: encoded on load from the raw counts (rig.tactile_encoding)."""
 
     kind = "array"
+    image_source = None                   # encoded from tactile.npy, no backbone
 
     def params(self, sensors: list[int]) -> dict:
         return tactile_encoding.encoding_params(sensors)
@@ -71,9 +73,36 @@ class ArrayTactile:
         return tactile_encoding.encode_array(raw, tactile_encoding.trial_baseline(trial), sensors)
 
 
-# The place another tactile modality plugs in (issue 6: optical frames through an image backbone and the
-# feature cache): an object with kind, params(sensors), check_trial(trial, sensors), load(trial, sensors).
-TACTILE_KINDS: dict[str, object] = {"array": ArrayTactile()}
+class OpticalTactile:
+    """Optical tactile frames (a GelSight: Trial.tactile_image) that go through the frozen image backbone.
+
+    Why through the backbone: a GelSight frame is a 640x480 picture of the gel's deformation, so the paper fed
+    it to an ImageNet CNN like the camera frames; its per-frame features are cached (rig.features, source
+    "tactile_color") and the model takes them as (B, T, D). One sensor per trial (Li et al. used one GelSight)."""
+
+    kind = "optical"
+    image_source = "tactile_color"        # the FeatureCache source of this kind's frames
+
+    def params(self, sensors: list[int]) -> dict:
+        return {"kind": "optical", "source": self.image_source, "sensors": [0],
+                "input": "frozen image-backbone features of tactile_color/ frames (rig.features)"}
+
+    def check_trial(self, trial: Trial, sensors: list[int]) -> None:
+        """Every valid frame must have its tactile image (a missing one would fail the cache build later)."""
+        missing = [i for i in trial.valid_indices() if not trial.tactile_image_path(i).is_file()]
+        if missing:
+            raise UserError(f"{trial.tactile_image_path(missing[0])}: missing optical tactile frame "
+                            f"({len(missing)} of the valid frames missing; re-import the trial)")
+
+    def load(self, trial: Trial, sensors: list[int]) -> np.ndarray:
+        """uint8 (n_frames, H, W, 3) RGB tactile frames (training reads cached features instead)."""
+        return np.stack([trial.tactile_image(i) for i in range(trial.n_frames)])
+
+
+# The place a tactile modality plugs in: an object with kind, params(sensors), check_trial(trial, sensors),
+# load(trial, sensors), and image_source (None, or the rig.features source whose cached backbone features
+# replace load() for training).
+TACTILE_KINDS: dict[str, object] = {"array": ArrayTactile(), "optical": OpticalTactile()}
 
 
 def tactile_handler(kind: str):
@@ -182,8 +211,11 @@ def trial_windows(first: int, last: int, seq_len: int) -> list[int]:
 def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule", drop_flagged: bool = False,
                   test_objects=None, val_objects=None, test_frac: float = 0.25, val_frac: float = 0.15,
                   seed: int = 0, sensors: int = 2, catalog: dict | None = None,
-                  objects: list[str] | None = None) -> "Dataset":
-    """Scan DATA, window every usable trial, split by object, check the split, write DATASET/manifest.json."""
+                  objects: list[str] | None = None, cache_root=None) -> "Dataset":
+    """Scan DATA, window every usable trial, split by object, check the split, write DATASET/manifest.json.
+
+    cache_root: a folder whose cache/ holds the feature cache (default: the dataset folder). Datasets over the
+    same DATA (the folds of a cross-validation) can share one, so every frame goes through a backbone once."""
     data_dir = Path(data_dir).resolve()
     out_dir = Path(out_dir)
     if not data_dir.is_dir():
@@ -259,6 +291,10 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
         "trials": trial_rows,
         "windows": windows,
     }
+    if cache_root is not None:
+        cache_root = Path(cache_root).resolve()
+        manifest["cache_root"] = str(cache_root)
+        manifest["cache_root_relative"] = os.path.relpath(cache_root, out_dir.resolve())
     check_manifest(manifest)
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out_dir / MANIFEST_NAME, manifest)
@@ -328,6 +364,16 @@ class Dataset:
             return rel
         raise UserError(f"the dataset's trial folder {absolute} is gone (move it back or rebuild the dataset)")
 
+    @property
+    def cache_root(self) -> Path:
+        """The folder whose cache/ holds this dataset's feature cache (the dataset folder unless shared)."""
+        absolute = self.manifest.get("cache_root")
+        if not absolute:
+            return self.root
+        if Path(absolute).is_dir():
+            return Path(absolute)
+        return (self.root / self.manifest.get("cache_root_relative", absolute)).resolve()
+
     def windows(self, split: str | None = None) -> list[dict]:
         return [w for w in self.manifest["windows"] if split is None or w["split"] == split]
 
@@ -373,6 +419,7 @@ def load_dataset(path) -> Dataset:
     if manifest.get("format") != MANIFEST_FORMAT or manifest.get("version") != MANIFEST_VERSION:
         raise UserError(f"{mpath} is not a rig dataset manifest of version {MANIFEST_VERSION}; rebuild it")
     manifest["labels"] = {int(k): v for k, v in manifest.get("labels", LABEL_NAMES).items()}
+    tactile_handler(manifest["tactile"].get("kind"))      # a kind this rig does not know: say so now
     if manifest["tactile"]["kind"] == "array":
         try:
             tactile_encoding.check_params(manifest["tactile"])

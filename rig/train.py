@@ -2,8 +2,9 @@
 
 Why it is fast on a CPU: the backbone is frozen, so its per-frame features come from the on-disk cache
 (rig.features, built on first use) and are held in memory as one (frames, D) table per split; a batch of
-windows is a single gather from that table. The tactile input is encoded from the raw counts once per trial
-(rig.tactile_encoding). An epoch never runs the backbone.
+windows is a single gather from that table. Array tactile input (XELA) is encoded from the raw counts once per
+trial (rig.tactile_encoding); optical tactile frames (GelSight) go through the same frozen backbone into their
+own cache (source "tactile_color") and reach the model as (B, T, D) features. An epoch never runs the backbone.
 
 The same code runs alone or under `torchrun --nproc_per_node N` (DistributedDataParallel: gloo on CPU, nccl on
 GPUs). With N ranks each takes a disjoint share of the missing cache files and of every epoch's windows
@@ -165,11 +166,12 @@ def load_backbone(name: str, weights: str | None):
 
 
 def prepare_features(ds: Dataset, backbone, ctx: Dist, progress: bool = True, batch_size: int = 32,
-                     preprocess=None, preprocess_id=None, splits=None):
-    """The dataset's feature cache for `backbone`, built (sharded over ranks) where frames are missing."""
+                     preprocess=None, preprocess_id=None, splits=None, source: str = "color"):
+    """The dataset's feature cache for `backbone` over the frames of `source` ("color" camera or
+    "tactile_color" optical tactile), built (sharded over ranks) where frames are missing."""
     from rig.features import FeatureCache, window_needs
-    cache = FeatureCache(ds.root, backbone, ds.data_dir, preprocess=preprocess, preprocess_id=preprocess_id,
-                         device=ctx.device)
+    cache = FeatureCache(ds.cache_root, backbone, ds.data_dir, preprocess=preprocess, preprocess_id=preprocess_id,
+                         device=ctx.device, source=source)
     needs = window_needs(ds, splits)
     missing = cache.missing(needs)
     if missing and ctx.main and progress:
@@ -183,10 +185,14 @@ def prepare_features(ds: Dataset, backbone, ctx: Dist, progress: bool = True, ba
 # ------------------------------------------------------------------------------------------------- banks
 
 class WindowBank:
-    """One split's inputs in memory: per-frame visual features and encoded tactile readings stacked over
-    trials, and for each window the row indices of its frames. `batch(ids)` is one gather per modality."""
+    """One split's inputs in memory: per-frame visual features and tactile inputs stacked over trials, and for
+    each window the row indices of its frames. `batch(ids)` is one gather per modality.
 
-    def __init__(self, ds: Dataset, split: str, cache=None, tactile: bool = True):
+    Tactile input is the encoded XELA readings (array kind) or, for optical tactile frames, their cached
+    backbone features from `tactile_cache` (when None: a cache of the same backbone as `cache`, built for this
+    split where frames are missing)."""
+
+    def __init__(self, ds: Dataset, split: str, cache=None, tactile: bool = True, tactile_cache=None):
         from protocols.trial_files import read_trial
         trials = ds.trials(split)
         if not trials:
@@ -194,6 +200,8 @@ class WindowBank:
         self.split = split
         offsets, vis, tac, row = {}, [], [], 0
         handler = tactile_handler(ds.tactile_kind) if tactile else None
+        if handler is not None and handler.image_source:
+            tactile_cache = tactile_cache or _sibling_cache(ds, cache, handler.image_source, split)
         for t in trials:
             first, last = t["valid_frames"]
             frames = list(range(first, last + 1))
@@ -201,7 +209,9 @@ class WindowBank:
             row += len(frames)
             if cache is not None:
                 vis.append(cache.load(t["path"], frames))
-            if handler is not None:
+            if handler is not None and handler.image_source:
+                tac.append(tactile_cache.load(t["path"], frames))
+            elif handler is not None:
                 tac.append(handler.load(read_trial(ds.data_dir / t["path"]), ds.sensors)[first:last + 1])
         self.visual = torch.from_numpy(np.concatenate(vis)) if vis else None
         self.tactile = torch.from_numpy(np.concatenate(tac)) if tac else None
@@ -223,6 +233,18 @@ class WindowBank:
         v = None if self.visual is None else self.visual[rows].to(device, non_blocking=True)
         t = None if self.tactile is None else self.tactile[rows].to(device, non_blocking=True)
         return v, t, self.labels[ids].to(device)
+
+
+def _sibling_cache(ds: Dataset, cache, source: str, split: str):
+    """The cache of `cache`'s backbone over another image source, complete for `split`."""
+    from rig.features import FeatureCache, window_needs
+    if cache is None:
+        raise UserError(f"dataset {ds.root} has {ds.tactile_kind} tactile frames: they need the image backbone's "
+                        f"features (pass the run's backbone; tactile-only optical runs need a tactile cache)")
+    other = FeatureCache(ds.cache_root, cache.backbone, ds.data_dir, preprocess=cache.preprocess,
+                         preprocess_id=cache.preprocess_id, device=cache.device, source=source)
+    other.build(window_needs(ds, (split,)), progress=False)
+    return other
 
 
 def predict(model: nn.Module, bank: WindowBank, device: torch.device, batch_size: int = 512):
@@ -279,8 +301,6 @@ def train(cfg: TrainConfig, backbone=None, preprocess=None, preprocess_id=None) 
     if cfg.epochs < 1 or cfg.batch_size < 1 or not cfg.lr > 0:
         raise UserError("--epochs and --batch-size must be at least 1 and --lr above 0")
     ds = load_dataset(cfg.dataset)
-    if ds.tactile_kind != "array" and cfg.modality != "visual":
-        raise UserError(f"tactile kind {ds.tactile_kind!r} is not trainable by this rig yet (use --modality visual)")
     ctx = setup_distributed(cfg.device)
     try:
         return _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model_spec)
@@ -292,8 +312,10 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
     out = Path(cfg.out)
     uses_visual = cfg.modality in ("visual", "both")
     uses_tactile = cfg.modality in ("tactile", "both")
+    # optical tactile frames go through the same frozen backbone as the camera frames (their own cache)
+    tactile_source = tactile_handler(ds.tactile_kind).image_source if uses_tactile else None
     note, backbone_info = "", None
-    if uses_visual:
+    if uses_visual or tactile_source:
         weights = cfg.backbone_weights
         if backbone is None:
             name, weights, note = resolve_backbone(cfg.backbone, cfg.backbone_weights)
@@ -309,7 +331,8 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
     try:
         spec = model_spec(arch=cfg.model, modality=cfg.modality,
                           visual_dim=int(backbone.feature_dim) if uses_visual else None,
-                          n_sensors=len(ds.sensors), tactile_kind="array",
+                          n_sensors=len(ds.sensors), tactile_kind="optical" if tactile_source else "array",
+                          tactile_dim=int(backbone.feature_dim) if tactile_source else None,
                           visual_kernels=list(cfg.kernels), fusion_kernels=list(cfg.fusion_kernels))
         _seed_all(cfg.seed)
         model = build_model(spec)
@@ -338,13 +361,18 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
         out.mkdir(parents=True, exist_ok=True)
         summary = _run_config(cfg, spec, backbone_info, ds, ctx.world)
         (out / "config.json").write_text(json.dumps(summary, indent=2) + "\n")
-    cache = None
+    cache = tactile_cache = None
     if uses_visual:
         cache = prepare_features(ds, backbone, ctx, progress=cfg.progress, batch_size=cfg.feature_batch,
                                  preprocess=preprocess, preprocess_id=preprocess_id, splits=("train", "val"))
+    if tactile_source:
+        tactile_cache = prepare_features(ds, backbone, ctx, progress=cfg.progress, batch_size=cfg.feature_batch,
+                                         preprocess=preprocess, preprocess_id=preprocess_id,
+                                         splits=("train", "val"), source=tactile_source)
+    if backbone is not None:
         backbone.cpu()
-    train_bank = WindowBank(ds, "train", cache, uses_tactile)
-    val_bank = WindowBank(ds, "val", cache, uses_tactile)
+    train_bank = WindowBank(ds, "train", cache, uses_tactile, tactile_cache)
+    val_bank = WindowBank(ds, "val", cache, uses_tactile, tactile_cache)
 
     model.to(ctx.device)
     prev_threads = torch.get_num_threads()

@@ -1,0 +1,344 @@
+"""The paper's generalization experiment on Li et al. 2018's data: leave-one-object-out cross-validation.
+
+Why this shape: the paper reports CNN-MSTCN on objects it never trained on; with 8 objects the honest use of
+every grasp is to hold each object out once (a fold), train on the others and test on it. Model selection
+must not see the test object, so inside each fold one further training object is the validation object
+(rotating: fold k tests object k and validates on object k+1), and the best epoch is chosen on it alone
+(rig.train keeps the best-validation checkpoint).
+
+Every fold and every model reads one feature cache (OUT/cache/, camera and GelSight frames through the same
+frozen backbone, each frame once), so the 40 runs cost only their small temporal heads.
+
+```
+OUT/experiment.json                  settings (a rerun with other settings is refused)
+OUT/cache/<key>/                     the shared feature cache (rig.features)
+OUT/folds/<test object>/             that fold's dataset manifest (rig.datasets, cache_root = OUT)
+OUT/runs/<model>_<modality>/<test>/  one run (rig.train) + result.json (its test windows' predictions)
+OUT/results.md, OUT/results.json     the paper-style table, per-fold accuracies, 95 % intervals
+```
+
+Resumable: a run whose result.json exists is skipped on rerun; an interrupted run continues from its last.pt.
+
+The 95 % interval is a Student t interval over the per-fold accuracies (mean +- t(0.975, k-1) s / sqrt(k)):
+windows of one grasp overlap and objects differ far more than windows do, so the fold, not the window, is the
+independent unit. The pooled figures (accuracy, precision, recall, F1 of class stable over every test window of
+every fold) are what the paper-style table shows.
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from protocols.trial_files import TrialFormatError, atomic_write_json, list_trials
+from rig.errors import UserError
+
+SEQ_LEN = 8        # the paper's window for this data (21 frames per grasp -> 14 windows)
+CONFIGS = ("cnn-mstcn/both", "cnn-tcn/both", "cnn-lstm/both", "cnn-mstcn/visual", "cnn-mstcn/tactile")
+# The paper's generalization section, on Li et al.'s data (percent).
+PAPER_ROWS = [
+    {"name": "CNN-MSTCN (paper, Li's data)", "accuracy": 79.28, "precision": 77.54, "recall": 82.86, "f1": 80.11},
+    {"name": "LSTM of Li et al. (paper, Li's data)", "accuracy": 73.09, "precision": 76.38, "recall": 67.43,
+     "f1": 71.62},
+]
+# Two-sided 95 % Student t quantiles t(0.975, df), df = 1..30 (beyond: the normal 1.96).
+_T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
+         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
+         2.045, 2.042]
+RESULT = "result.json"
+SETTINGS = "experiment.json"
+# Settings that change the numbers: a rerun into the same OUT must match them.
+_BINDING = ("data", "seq_len", "epochs", "lr", "batch_size", "seed", "backbone", "backbone_weights", "folds")
+
+
+@dataclass
+class ExperimentConfig:
+    """The arguments of `rig experiment li2018`."""
+
+    data: str
+    out: str
+    epochs: int = 15                      # 40 runs in the 45-minute budget of a 2-core CPU (docs/RESULTS.md)
+    lr: float = 1e-3
+    batch_size: int = 8
+    seq_len: int = SEQ_LEN
+    seed: int = 0
+    backbone: str | None = None           # None: efficientnet_lite0 with its package ImageNet weights
+    backbone_weights: str | None = None
+    configs: list[str] = field(default_factory=lambda: list(CONFIGS))
+    progress: bool = True
+
+
+# ------------------------------------------------------------------------------------------------ folds
+
+def fold_plan(objects: list[str]) -> list[dict]:
+    """One fold per object: test it, validate on the next object (cyclic, sorted order), train on the rest."""
+    objects = sorted(objects)
+    if len(objects) < 3:
+        raise UserError(f"leave-one-object-out needs at least 3 objects (test, validation, training); the data "
+                        f"holds {len(objects)}")
+    folds = []
+    for i, test in enumerate(objects):
+        val = objects[(i + 1) % len(objects)]
+        folds.append({"test": test, "val": val, "train": [o for o in objects if o not in (test, val)]})
+    return folds
+
+
+def t_interval(values: list[float]) -> dict:
+    """Mean, sample standard deviation and the two-sided 95 % Student t interval of the mean."""
+    k = len(values)
+    mean = float(np.mean(values)) if k else float("nan")
+    if k < 2:
+        return {"mean": mean, "sd": float("nan"), "low": float("nan"), "high": float("nan"), "k": k}
+    sd = float(np.std(values, ddof=1))
+    t = _T975[k - 2] if k - 1 <= len(_T975) else 1.96
+    half = t * sd / math.sqrt(k)
+    return {"mean": mean, "sd": sd, "low": mean - half, "high": mean + half, "k": k, "t": t}
+
+
+def _parse_config(name: str) -> tuple[str, str]:
+    from rig.models import ARCHS, MODALITIES
+    model, _, modality = name.partition("/")
+    if model not in ARCHS or modality not in MODALITIES:
+        raise UserError(f"experiment config {name!r} is not MODEL/MODALITY (models {', '.join(ARCHS)}; "
+                        f"modalities {', '.join(MODALITIES)})")
+    return model, modality
+
+
+# ------------------------------------------------------------------------------------------------- runner
+
+class Experiment:
+    """Leave-one-object-out over DATA for several model/modality configs, resumable in OUT."""
+
+    def __init__(self, cfg: ExperimentConfig, backbone=None, preprocess=None, preprocess_id=None, log=None):
+        self.cfg = cfg
+        self.out = Path(cfg.out)
+        self.data = Path(cfg.data).resolve()
+        self.configs = [_parse_config(c) for c in cfg.configs]
+        self.backbone, self.preprocess, self.preprocess_id = backbone, preprocess, preprocess_id
+        self.injected = backbone is not None          # tests pass a stand-in backbone
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.timings: dict = {}
+
+    # -- setup --------------------------------------------------------------------------------------------
+    def _objects(self) -> list[str]:
+        if not self.data.is_dir():
+            raise UserError(f"data folder {self.data} not found (import it with `rig import li2018 SRC --data "
+                            f"{self.cfg.data}`)")
+        try:
+            trials = list_trials(self.data)
+        except TrialFormatError as exc:
+            raise UserError(str(exc)) from None
+        if not trials:
+            raise UserError(f"no trials under {self.data} (import them with `rig import li2018 SRC --data ...`)")
+        kinds = {t.tactile_kind for t in trials}
+        if kinds != {"optical"}:
+            raise UserError(f"{self.data} holds {'/'.join(sorted(kinds))} tactile trials; this experiment is for "
+                            f"optical (GelSight) trials from `rig import li2018`")
+        return sorted({t.object for t in trials})
+
+    def _resolve_backbone(self) -> dict:
+        from rig.train import load_backbone, resolve_backbone
+        name, weights, note = resolve_backbone(self.cfg.backbone, self.cfg.backbone_weights)
+        if self.backbone is None:
+            self.backbone = load_backbone(name, weights)
+            if weights not in (None, "package", "random"):
+                weights = str(Path(weights).expanduser().resolve())
+        else:
+            note, weights = f"{self.backbone.name} (injected)", "injected"
+        return {"name": self.backbone.name, "weights": weights or "random", "weights_id": self.backbone.weights_id,
+                "pretrained": bool(getattr(self.backbone, "pretrained", False)), "note": note}
+
+    def _check_settings(self, settings: dict) -> None:
+        path = self.out / SETTINGS
+        if path.exists():
+            old = json.loads(path.read_text())
+            diff = [k for k in _BINDING if old.get(k) != settings.get(k)]
+            if diff:
+                raise UserError(f"{self.out} holds an experiment with other settings ({', '.join(diff)} differ): "
+                                f"rerun with the same ones to resume, or choose another --out")
+        self.out.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(path, settings)
+
+    def _fold_dataset(self, fold: dict):
+        from rig.datasets import build_dataset
+        return build_dataset(self.data, self.out / "folds" / fold["test"], seq_len=self.cfg.seq_len,
+                             test_objects=fold["test"], val_objects=fold["val"], seed=self.cfg.seed,
+                             cache_root=self.out)
+
+    def _caches(self, ds, sources: list[str]) -> dict:
+        """The shared caches (one per image source), built over every trial once."""
+        from rig.features import FeatureCache, window_needs
+        from rig.features import default_preprocess
+        pre, pid = self.preprocess, self.preprocess_id
+        if pre is None:
+            pre, pid = default_preprocess()
+        caches = {}
+        for source in sources:
+            cache = FeatureCache(self.out, self.backbone, self.data, preprocess=pre, preprocess_id=pid,
+                                 source=source)
+            t0 = time.perf_counter()
+            n = cache.build(window_needs(ds), progress=self.cfg.progress)
+            if n:
+                dt = time.perf_counter() - t0
+                self.timings[f"cache_{source}_s"] = dt
+                self.log(f"feature cache {cache.key}: {n} frames in {dt:.0f} s ({1000 * dt / n:.0f} ms/frame)")
+            caches[source] = cache
+        self.backbone.cpu()
+        return caches
+
+    # -- one run ------------------------------------------------------------------------------------------
+    def run_dir(self, model: str, modality: str, test: str) -> Path:
+        return self.out / "runs" / f"{model}_{modality}" / test
+
+    def _run(self, model: str, modality: str, fold: dict, ds, caches: dict) -> dict:
+        from rig.evaluate import compute_metrics
+        from rig.models.checkpoint import load_checkpoint
+        from rig.train import TrainConfig, WindowBank, predict, train
+        import torch
+
+        run = self.run_dir(model, modality, fold["test"])
+        resume = (run / "last.pt").exists()
+        if run.exists() and not resume:
+            shutil.rmtree(run)               # started but no epoch finished: nothing worth keeping
+        t0 = time.perf_counter()
+        tcfg = TrainConfig(dataset=str(ds.root), out=str(run), model=model, modality=modality,
+                           backbone=self.cfg.backbone, backbone_weights=None if self.injected else self.settings["backbone"]["weights"],
+                           epochs=self.cfg.epochs, lr=self.cfg.lr, batch_size=self.cfg.batch_size,
+                           seed=self.cfg.seed, resume=resume, device="cpu", progress=False)
+        summary = train(tcfg, backbone=self.backbone, preprocess=self.preprocess,
+                        preprocess_id=self.preprocess_id)
+        net, spec, extra = load_checkpoint(run / "checkpoint.pt")
+        uses_visual = modality in ("visual", "both")
+        uses_tactile = modality in ("tactile", "both")
+        bank = WindowBank(ds, "test", caches["color"] if uses_visual else None, uses_tactile,
+                          caches.get("tactile_color") if uses_tactile else None)
+        probs, loss = predict(net, bank, torch.device("cpu"))
+        y_true, y_pred = bank.labels.tolist(), probs.argmax(1).tolist()
+        m = compute_metrics(y_true, y_pred)
+        result = {"model": model, "modality": modality, "test": fold["test"], "val": fold["val"],
+                  "train": fold["train"], "best_epoch": summary["best"]["epoch"],
+                  "val_acc": summary["best"]["val_acc"], "test_loss": loss, "metrics": m,
+                  "windows": {"trial": bank.trials, "start": bank.starts, "y_true": y_true, "y_pred": y_pred,
+                              "p_stable": [round(float(p), 5) for p in probs[:, 1]]},
+                  "seconds": time.perf_counter() - t0}
+        atomic_write_json(run / RESULT, result)
+        return result
+
+    # -- all ----------------------------------------------------------------------------------------------
+    def run(self) -> dict:
+        t_start = time.perf_counter()
+        objects = self._objects()
+        folds = fold_plan(objects)
+        bb = self._resolve_backbone()
+        self.settings = {"data": str(self.data), "seq_len": self.cfg.seq_len, "epochs": self.cfg.epochs,
+                         "lr": self.cfg.lr, "batch_size": self.cfg.batch_size, "seed": self.cfg.seed,
+                         "backbone": bb, "backbone_weights": bb["weights"], "folds": folds,
+                         "configs": [f"{m}/{mod}" for m, mod in self.configs]}
+        self._check_settings(self.settings)
+        self.log(f"leave-one-object-out over {len(objects)} objects, {len(self.configs)} configs, "
+                 f"backbone: {bb['note']}")
+        datasets = {f["test"]: self._fold_dataset(f) for f in folds}
+        sources = ["color"] if any(mod != "tactile" for _, mod in self.configs) else []
+        if any(mod != "visual" for _, mod in self.configs):
+            sources.append("tactile_color")
+        caches = self._caches(next(iter(datasets.values())), sources)
+        results = []
+        for model, modality in self.configs:
+            for fold in folds:
+                path = self.run_dir(model, modality, fold["test"]) / RESULT
+                if path.exists():
+                    results.append(json.loads(path.read_text()))
+                    self.log(f"{model}/{modality} fold {fold['test']}: done before, skipped")
+                    continue
+                r = self._run(model, modality, fold, datasets[fold["test"]], caches)
+                results.append(r)
+                self.log(f"{model}/{modality} fold {fold['test']}: test accuracy {100 * r['metrics']['accuracy']:.1f} %"
+                         f" (best epoch {r['best_epoch']}, val {100 * r['val_acc']:.1f} %, {r['seconds']:.0f} s)")
+        self.timings["total_s"] = time.perf_counter() - t_start
+        report = summarize(results, self.settings, self.timings)
+        write_report(self.out, report)
+        return report
+
+
+def run_experiment(cfg: ExperimentConfig, backbone=None, preprocess=None, preprocess_id=None, log=None) -> dict:
+    """Run (or resume) the experiment; returns the report written to OUT/results.json."""
+    return Experiment(cfg, backbone, preprocess, preprocess_id, log).run()
+
+
+# ------------------------------------------------------------------------------------------------ report
+
+def summarize(results: list[dict], settings: dict, timings: dict) -> dict:
+    """Per config: pooled metrics over all test windows, per-fold accuracies and their 95 % t interval."""
+    from rig.evaluate import compute_metrics
+    rows = []
+    for name in settings["configs"]:
+        model, modality = name.split("/")
+        mine = [r for r in results if r["model"] == model and r["modality"] == modality]
+        y_true = [y for r in mine for y in r["windows"]["y_true"]]
+        y_pred = [y for r in mine for y in r["windows"]["y_pred"]]
+        pooled = compute_metrics(y_true, y_pred)
+        folds = {r["test"]: r["metrics"]["accuracy"] for r in mine}
+        rows.append({"config": name, "model": model, "modality": modality, "pooled": pooled,
+                     "fold_accuracy": folds, "fold_interval": t_interval(list(folds.values())),
+                     "best_epochs": {r["test"]: r["best_epoch"] for r in mine},
+                     "train_seconds": sum(r["seconds"] for r in mine)})
+    # the same test windows for every config: the first config's give the label balance of the whole data
+    y = [v for r in results if (r["model"], r["modality"]) == (rows[0]["model"], rows[0]["modality"])
+         for v in r["windows"]["y_true"]] if rows else []
+    stable = float(np.mean(y)) if y else None
+    majority = compute_metrics(y, [1] * len(y)) if y else None
+    return {"settings": settings, "rows": rows, "paper": PAPER_ROWS, "stable_fraction": stable,
+            "always_stable": majority, "timings": timings,
+            "interval": "Student t 95 % interval over the per-fold test accuracies (folds = held-out objects)"}
+
+
+def _pct(v: float) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.2f}"
+
+
+def format_report(report: dict) -> str:
+    """The paper-style table (Markdown), then per-fold accuracies."""
+    s = report["settings"]
+    lines = [f"Leave-one-object-out on {len(s['folds'])} objects, seq_len {s['seq_len']}, {s['epochs']} epochs, "
+             f"backbone {s['backbone']['name']} ({s['backbone']['weights']}); pooled over all test windows, "
+             f"positive class = stable.", "",
+             "| model | modality | accuracy % | precision % | recall % | F1 % | fold-mean accuracy % [95 % CI] |",
+             "|---|---|---:|---:|---:|---:|---|"]
+    for r in report["rows"]:
+        p, ci = r["pooled"], r["fold_interval"]
+        lines.append(f"| {r['model']} | {r['modality']} | {_pct(p['accuracy'])} | {_pct(p['precision'])} | "
+                     f"{_pct(p['recall'])} | {_pct(p['f1'])} | {_pct(ci['mean'])} "
+                     f"[{_pct(ci['low'])}, {_pct(ci['high'])}] |")
+    if report.get("always_stable"):
+        a = report["always_stable"]
+        lines.append(f"| always \"stable\" (reference) | - | {_pct(a['accuracy'])} | {_pct(a['precision'])} | "
+                     f"{_pct(a['recall'])} | {_pct(a['f1'])} | - |")
+    for p in report["paper"]:
+        lines.append(f"| {p['name']} | both | {p['accuracy']:.2f} | {p['precision']:.2f} | {p['recall']:.2f} | "
+                     f"{p['f1']:.2f} | - |")
+    objects = [f["test"] for f in s["folds"]]
+    lines += ["", "Per-fold test accuracy % (column = held-out object; validation object = the next one):", "",
+              "| model | modality | " + " | ".join(objects) + " |", "|---|---|" + "---:|" * len(objects)]
+    for r in report["rows"]:
+        cells = [_pct(r["fold_accuracy"].get(o)) for o in objects]
+        lines.append(f"| {r['model']} | {r['modality']} | " + " | ".join(cells) + " |")
+    lines += ["", f"95 % CI: {report['interval']}."]
+    t = report.get("timings") or {}
+    if t.get("total_s") is not None:
+        lines.append(f"Wall time of this invocation: {t['total_s'] / 60:.1f} min"
+                     + "".join(f", {k[:-2].replace('_', ' ')} {v:.0f} s" for k, v in t.items()
+                               if k != "total_s") + ".")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out: Path, report: dict) -> None:
+    atomic_write_json(Path(out) / "results.json", report)
+    tmp = Path(out) / "results.md.partial"
+    tmp.write_text(format_report(report))
+    tmp.replace(Path(out) / "results.md")
