@@ -101,8 +101,9 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
         if trained and trained != here:
             raise UserError(f"dataset {ds.root} encodes tactile data differently from the run's training data")
     ctx = Dist(device=pick_device(device))
-    cache = None
-    if spec["modality"] != "tactile":
+    cache = tactile_cache = None
+    optical = spec.get("tactile_kind") == "optical" and spec["modality"] != "visual"
+    if spec["modality"] != "tactile" or optical:
         info = config.get("backbone") or {}
         if backbone is None:
             if not info.get("name"):
@@ -112,9 +113,13 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
         if info and (backbone.name, backbone.weights_id) != (info.get("name"), info.get("weights_id")):
             raise UserError(f"the run used backbone {info.get('name')} weights {info.get('weights_id')}, "
                             f"this one is {backbone.name} {backbone.weights_id}: pass the run's weights file")
-        cache = prepare_features(ds, backbone, ctx, progress=progress, preprocess=preprocess,
-                                 preprocess_id=preprocess_id, splits=(split,))
-    bank = WindowBank(ds, split, cache, spec["modality"] != "visual")
+        if spec["modality"] != "tactile":
+            cache = prepare_features(ds, backbone, ctx, progress=progress, preprocess=preprocess,
+                                     preprocess_id=preprocess_id, splits=(split,))
+        if optical:
+            tactile_cache = prepare_features(ds, backbone, ctx, progress=progress, preprocess=preprocess,
+                                             preprocess_id=preprocess_id, splits=(split,), source="tactile_color")
+    bank = WindowBank(ds, split, cache, spec["modality"] != "visual", tactile_cache)
     model.to(ctx.device)
     probs, loss = predict(model, bank, ctx.device)
     y_pred = probs.argmax(1).tolist()

@@ -110,6 +110,8 @@ def test_tactile_only_optical_run_uses_only_the_gelsight_frames(imported, tmp_pa
     assert spec["modality"] == "tactile" and spec["tactile_kind"] == "optical" and spec["visual_dim"] is None
     assert bb.frames_seen == 21 * len(ds.trials("train") + ds.trials("val"))
     assert sorted(p.name for p in (tmp_path / "ds" / "cache").iterdir()) == ["tiny__fixed__tiny__tactile_color"]
+    m = evaluate_run(tmp_path / "tac", ds.root, backbone=TinyBackbone(), progress=False, **TINY)
+    assert m["n"] == 2 * 14 and sum(map(sum, m["confusion"])) == 28
 
 
 def test_missing_gelsight_frame_is_named_when_building(imported, tmp_path):
