@@ -19,7 +19,8 @@ Speed modes for the backbone (the only heavy part; the temporal heads take ~2 ms
 - "bf16": channels_last + CPU autocast to bfloat16; on a CPU without native bf16 (no AVX512-BF16/AMX) it
   falls back to channels_last fp32 with a warning, since emulated bf16 is several times slower than fp32.
 - "fastest": measures, at start-up, each variant the CPU offers (eager, channels_last, channels_last +
-  torch.jit trace + freeze, and bf16 autocast where native) on a few frames and keeps the fastest;
+  torch.jit trace + freeze, bf16 autocast where native, ONNX Runtime where installed) on a few frames and
+  keeps the fastest;
   `StreamingMonitor.speed_table` holds the measurements and `backend` names the choice.
 `threads` sets torch.set_num_threads (process-wide) when given.
 
@@ -243,6 +244,10 @@ def _runner_candidates(backbone: nn.Module, example: torch.Tensor, mode: str) ->
                       RuntimeWarning, stacklevel=3)
     if native:
         cands.append(("channels_last bf16-autocast", bf16(clm)))
+    from rig.monitor.onnx_backend import onnx_runner
+    onnx = onnx_runner(backbone, example)
+    if onnx is not None:
+        cands.append(("onnxruntime fp32", onnx))
     return cands
 
 

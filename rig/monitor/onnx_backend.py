@@ -1,0 +1,50 @@
+"""The frozen backbone through ONNX Runtime: on CPUs without native bf16 (this project's AVX2 machines), its
+MLAS kernels run ResNet18 and EfficientNet-Lite0 2-3x faster than eager PyTorch (measured in
+docs/BENCHMARKS.md). A candidate of the monitor's "fastest" mode only: it is exported from the same weights,
+checked against eager fp32 on a probe input, and skipped (with the reason) when onnx/onnxruntime are missing."""
+from __future__ import annotations
+
+import io
+import warnings
+from typing import Callable
+
+import numpy as np
+import torch
+
+MAX_ABS_DIFF = 1e-3        # features further than this from eager fp32 are refused
+
+
+def onnx_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: int | None = None) -> Callable | None:
+    """fn(x: (N,3,224,224) float tensor) -> (N, D) float32 tensor, or None when ONNX Runtime is unavailable or
+    disagrees with PyTorch."""
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        return None
+    buf = io.BytesIO()
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(backbone, (example,), buf, input_names=["x"], output_names=["f"], dynamo=False,
+                              opset_version=17, dynamic_axes={"x": {0: "n"}, "f": {0: "n"}})
+    except Exception as err:           # no onnx package, or an operator the exporter does not know
+        warnings.warn(f"ONNX export of the backbone failed ({type(err).__name__}: {err}); not using ONNX Runtime",
+                      RuntimeWarning, stacklevel=2)
+        return None
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = int(threads or torch.get_num_threads())
+    opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+
+    def run(x: torch.Tensor) -> torch.Tensor:
+        out = sess.run(None, {"x": np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)})[0]
+        return torch.from_numpy(out)
+
+    with torch.no_grad():
+        ref = backbone(example).float()
+    diff = float((run(example) - ref).abs().max())
+    if not diff <= MAX_ABS_DIFF:
+        warnings.warn(f"ONNX Runtime features differ from PyTorch by {diff:.2e}; not using it", RuntimeWarning,
+                      stacklevel=2)
+        return None
+    return run
