@@ -4,7 +4,7 @@ import torch
 
 from rig.models.backbones import build_backbone, imagenet_preprocess
 from rig.monitor.engine import _runner_candidates
-from rig.monitor.onnx_backend import onnx_runner
+from rig.models.onnx_backend import onnx_runner
 
 
 def test_onnx_runner_matches_eager_fp32_on_new_frames():

@@ -244,7 +244,7 @@ def _runner_candidates(backbone: nn.Module, example: torch.Tensor, mode: str) ->
                       RuntimeWarning, stacklevel=3)
     if native:
         cands.append(("channels_last bf16-autocast", bf16(clm)))
-    from rig.monitor.onnx_backend import onnx_runner
+    from rig.models.onnx_backend import onnx_runner
     onnx = onnx_runner(backbone, example)
     if onnx is not None:
         cands.append(("onnxruntime fp32", onnx))
