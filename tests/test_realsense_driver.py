@@ -159,11 +159,13 @@ def test_disconnect_makes_read_fail_within_the_timeout(rig):
     camera.start()
     _read(camera, 3)
     device.disconnect()
-    while True:                                            # drain what was already in flight
+    quiet = 0
+    while quiet < 2:                      # drain what was in flight (on a loaded machine it can arrive late)
         try:
-            camera.read(0.2)
+            camera.read(0.3)
+            quiet = 0
         except CameraError:
-            break
+            quiet += 1
     t_sim, t_wall = camera.clock.now(), time.monotonic()
     with pytest.raises(CameraError, match="no frame within 0.50 s"):
         camera.read(0.5)
