@@ -64,8 +64,11 @@ class TrainConfig:
     lr: float = DEFAULT_LR
     batch_size: int = 8
     seed: int = 0
-    kernels: list[int] = field(default_factory=lambda: [5, 5])
+    # Defaults measured on the 12-object simulated set (docs/BENCHMARKS.md): a truly multi-scale block (3, 5)
+    # with window-relative inputs; kernels [5, 5] and relative False give the paper's / authors' network.
+    kernels: list[int] = field(default_factory=lambda: [3, 5])
     fusion_kernels: list[int] = field(default_factory=lambda: [3, 3])
+    relative: bool = True
     weight_decay: float = 0.0
     resume: bool = False
     device: str = "auto"                 # auto, cpu, cuda
@@ -333,7 +336,8 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
                           visual_dim=int(backbone.feature_dim) if uses_visual else None,
                           n_sensors=len(ds.sensors), tactile_kind="optical" if tactile_source else "array",
                           tactile_dim=int(backbone.feature_dim) if tactile_source else None,
-                          visual_kernels=list(cfg.kernels), fusion_kernels=list(cfg.fusion_kernels))
+                          visual_kernels=list(cfg.kernels), fusion_kernels=list(cfg.fusion_kernels),
+                          relative=cfg.relative)
         _seed_all(cfg.seed)
         model = build_model(spec)
     except ValueError as exc:

@@ -264,3 +264,17 @@ def test_checkpoint_of_another_architecture_is_refused(tmp_path):
     torch.save({"weights": torch.zeros(1)}, tmp_path / "plain.pt")
     with pytest.raises(CheckpointError, match="not a rig checkpoint"):
         load_checkpoint(tmp_path / "plain.pt")
+
+
+def test_relative_inputs_pair_each_frame_with_its_change_since_the_window_start():
+    torch.manual_seed(0)
+    for kind, tac in (("array", torch.randn(2, 6, 2, 3, 4, 4)), ("optical", torch.randn(2, 6, 16))):
+        spec = model_spec("cnn-mstcn", "both", visual_dim=8, relative=True, tactile_kind=kind,
+                          tactile_dim=16 if kind == "optical" else None)
+        net = build_model(spec).eval()
+        assert [m.in_features for m in net.visual_embed if isinstance(m, torch.nn.Linear)] == [16]
+        vis = torch.randn(2, 6, 8)
+        base = net(vis, tac)
+        shifted = net(vis + 5.0, tac + 5.0)          # a constant offset has no change: only the absolute half moves
+        assert base.shape == (2, 2) and not torch.allclose(base, shifted)
+        assert torch.allclose(net.step_logits(vis[0], tac[0]), base[0], atol=1e-6)

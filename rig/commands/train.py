@@ -33,9 +33,13 @@ def register(sub) -> None:
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: rig.train.DEFAULT_LR)")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--kernels", type=_kernels, default=[5, 5],
-                   help="branch kernels of the visual/tactile MS-TCN, e.g. 5,5 (paper) or 3,5 (multi-scale)")
+    p.add_argument("--kernels", type=_kernels, default=[3, 5],
+                   help="branch kernels of the visual/tactile MS-TCN: 3,5 (default, truly multi-scale) or 5,5 "
+                        "(the paper's code: equal kernels)")
     p.add_argument("--fusion-kernels", type=_kernels, default=[3, 3], help="branch kernels of the fusion MS-TCN")
+    p.add_argument("--relative", action=argparse.BooleanOptionalAction, default=True,
+                   help="pair each frame's input with its change since the window's first frame (default on; "
+                        "--no-relative gives the paper's inputs)")
     p.add_argument("--weight-decay", type=float, default=0.0)
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last epoch")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
@@ -51,7 +55,7 @@ def _train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(dataset=args.dataset, out=args.out, model=args.model, modality=args.modality,
                       backbone=args.backbone, backbone_weights=args.backbone_weights,
                       batch_size=args.batch_size, seed=args.seed, kernels=args.kernels,
-                      fusion_kernels=args.fusion_kernels, weight_decay=args.weight_decay, resume=args.resume,
+                      fusion_kernels=args.fusion_kernels, relative=args.relative, weight_decay=args.weight_decay, resume=args.resume,
                       device=args.device, progress=not args.no_progress,
                       **{k: v for k, v in given.items() if v is not None})
     summary = train(cfg)

@@ -54,6 +54,7 @@ SPEC_DEFAULTS: dict = {
     "tactile_kind": "array",
     "tactile_dim": None,
     "lstm_layers": 1,
+    "relative": False,
 }
 
 
@@ -68,7 +69,7 @@ class SlipNet(nn.Module):
                  hidden: int = 64, visual_kernels: Sequence[int] = (5, 5), visual_layers: int = 2,
                  fusion_kernels: Sequence[int] = (3, 3), fusion_layers: int = 3, dropout: float = 0.2, *,
                  embed_dropout: float = 0.5, tactile_kind: str = "array", tactile_dim: int | None = None,
-                 lstm_layers: int = 1) -> None:
+                 lstm_layers: int = 1, relative: bool = False) -> None:
         super().__init__()
         if arch not in ARCHS:
             raise ValueError(f"unknown arch {arch!r}; choose one of {', '.join(ARCHS)}")
@@ -86,15 +87,20 @@ class SlipNet(nn.Module):
             "visual_layers": int(visual_layers), "fusion_kernels": [int(k) for k in fusion_kernels],
             "fusion_layers": int(fusion_layers), "dropout": float(dropout), "embed_dropout": float(embed_dropout),
             "tactile_kind": tactile_kind, "tactile_dim": None if tactile_dim is None else int(tactile_dim),
-            "lstm_layers": int(lstm_layers),
+            "lstm_layers": int(lstm_layers), "relative": bool(relative),
         }
+        # relative: every frame's input is paired with its change since the window's first frame, so the
+        # network sees what moved during the window beside what the object looks like (causal: the first
+        # frame precedes every step it is subtracted from).
+        self.relative = bool(relative)
+        widen = 2 if self.relative else 1
 
         self.visual_embed = self.tactile_encoder = self.tactile_embed = None
         if self.uses_visual:
             if visual_dim is None or int(visual_dim) < 1:
                 raise ValueError(f"modality {modality!r} needs visual_dim (the backbone's feature size)")
             self.visual_dim = int(visual_dim)
-            self.visual_embed = _embed(self.visual_dim, hidden, embed_dropout)
+            self.visual_embed = _embed(self.visual_dim * widen, hidden, embed_dropout)
         if self.uses_tactile:
             if tactile_kind == "array":
                 self.tactile_encoder = TactileEncoder(n_sensors)
@@ -103,7 +109,7 @@ class SlipNet(nn.Module):
                 if tactile_dim is None or int(tactile_dim) < 1:
                     raise ValueError("tactile_kind 'optical' needs tactile_dim (the image features' size)")
                 self.tactile_dim = tactile_in = int(tactile_dim)
-            self.tactile_embed = _embed(tactile_in, hidden, embed_dropout)
+            self.tactile_embed = _embed(tactile_in * widen, hidden, embed_dropout)
         n_streams = int(self.uses_visual) + int(self.uses_tactile)
 
         self.visual_tcn = self.tactile_tcn = self.fusion_tcn = self.lstm = self.head = None
@@ -131,6 +137,10 @@ class SlipNet(nn.Module):
         branch = (self.visual_tcn or self.tactile_tcn).receptive_field
         return branch if self.fusion_tcn is None else branch + self.fusion_tcn.receptive_field - 1
 
+    def _with_change(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, T, D) -> (B, T, 2D) [x, x - x at the window's first frame] when relative, else x."""
+        return torch.cat([x, x - x[:, :1]], dim=2) if self.relative else x
+
     def _embeddings(self, visual: torch.Tensor | None, tactile: torch.Tensor | None) -> list[torch.Tensor]:
         """Per-frame (B, T, hidden) embeddings of the modalities in use, visual first."""
         out = []
@@ -139,7 +149,7 @@ class SlipNet(nn.Module):
                 raise ValueError(f"modality {self.modality!r} needs visual features (B, T, {self.visual_dim})")
             if visual.dim() != 3 or visual.shape[2] != self.visual_dim or visual.shape[1] < 1:
                 raise ValueError(f"visual features must be (B, T>=1, {self.visual_dim}), got {tuple(visual.shape)}")
-            out.append(self.visual_embed(visual))
+            out.append(self.visual_embed(self._with_change(visual)))
         if self.uses_tactile:
             if tactile is None:
                 raise ValueError(f"modality {self.modality!r} needs tactile input")
@@ -149,11 +159,14 @@ class SlipNet(nn.Module):
                     raise ValueError(f"tactile input must be (B, T>=1, {s}, 3, 4, 4), got {tuple(tactile.shape)}")
                 b, t = tactile.shape[:2]
                 feats = self.tactile_encoder(tactile.reshape(b * t, s, 3, 4, 4)).reshape(b, t, -1)
+                if self.relative:
+                    change = (tactile - tactile[:, :1]).reshape(b * t, s, 3, 4, 4)
+                    feats = torch.cat([feats, self.tactile_encoder(change).reshape(b, t, -1)], dim=2)
             else:
                 if tactile.dim() != 3 or tactile.shape[2] != self.tactile_dim or tactile.shape[1] < 1:
                     raise ValueError(f"optical tactile features must be (B, T>=1, {self.tactile_dim}), "
                                      f"got {tuple(tactile.shape)}")
-                feats = tactile
+                feats = self._with_change(tactile)
             out.append(self.tactile_embed(feats))
         if len(out) == 2 and out[0].shape[:2] != out[1].shape[:2]:
             raise ValueError(f"visual and tactile windows differ in (B, T): {tuple(out[0].shape[:2])} vs "
