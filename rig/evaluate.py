@@ -182,20 +182,21 @@ def compare_runs(runs: list) -> list[dict]:
                 kernels += "/" + ",".join(map(str, spec["fusion_kernels"]))
         rows.append({"run": run.name, "model": spec["arch"], "modality": spec["modality"],
                      "backbone": "-" if not bb else bb["name"] + ("" if bb.get("pretrained") else " (random)"),
-                     "kernels": kernels, "accuracy": m["accuracy"], "precision": m["precision"],
+                     "kernels": kernels, "inputs": "relative" if spec.get("relative") else "absolute",
+                     "accuracy": m["accuracy"], "precision": m["precision"],
                      "recall": m["recall"], "f1": m["f1"], "n": m["n"]})
     return rows
 
 
 def format_table(rows: list[dict], paper: bool = True) -> str:
-    head = ["run", "model", "modality", "backbone", "kernels", "accuracy", "precision", "recall", "F1"]
-    body = [[r["run"], r["model"], r["modality"], r["backbone"], r["kernels"],
+    head = ["run", "model", "modality", "backbone", "kernels", "inputs", "accuracy", "precision", "recall", "F1"]
+    body = [[r["run"], r["model"], r["modality"], r["backbone"], r["kernels"], r.get("inputs", "absolute"),
              *(f"{100 * r[k]:.2f}" for k in ("accuracy", "precision", "recall", "f1"))] for r in rows]
     if paper:
-        body.append(["(paper)", "cnn-mstcn", "both", "resnet34", "5,5/3,3",
+        body.append(["(paper)", "cnn-mstcn", "both", "resnet34", "5,5/3,3", "absolute",
                      *(f"{100 * PAPER[k]:.2f}" for k in ("accuracy", "precision", "recall", "f1"))])
     widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
-    fmt = lambda cells: "  ".join(str(c).ljust(w) if i < 5 else str(c).rjust(w)  # noqa: E731
+    fmt = lambda cells: "  ".join(str(c).ljust(w) if i < 6 else str(c).rjust(w)  # noqa: E731
                                   for i, (c, w) in enumerate(zip(cells, widths)))
     lines = [fmt(head), "  ".join("-" * w for w in widths)] + [fmt(b) for b in body]
     return "\n".join(lines) + "\n(percent, on each run's test split; positive class = stable)"
