@@ -101,6 +101,8 @@ class _Trial:
         self.rec: Recorder | None = None
         self.sub = None
         self.stopped_by_hook = False
+        self._regrasping = False             # closing for a regrasp: further requests close at once
+        self.regrasp_target = 0.0
 
     def phase(self, name: str) -> None:
         self.ctx.phase = name
@@ -137,6 +139,9 @@ class _Trial:
         if action == "regrasp":
             target = max(0.0, self.d.arm.gripper_mm() - self.ctx.regrasp_step_mm)
             self.event(f"hook regrasp -> {target:.2f} mm")
+            if self.ctx.phase == "lift" and not self._regrasping:
+                self.regrasp_target = target          # lift(): stop, close, resume
+                return "regrasp"
             self.gripper(target, wait=False)
             action = None
         return action
@@ -181,6 +186,8 @@ class _Trial:
             clock.sleep(POLL_S)
 
     def lift(self, dz: float) -> None:
+        """Lift by dz, polling the hooks: "stop" halts the lift; "regrasp" stops the arm, closes the gripper by
+        the context's step (bounded like any close) and resumes the lift to the same target height."""
         arm, clock = self.d.arm, self.d.clock
         speed, acc = self.p["lift_speed_mm_s"], self.p["lift_acc_mm_s2"]
         z0 = arm.pose()[2]
@@ -189,9 +196,24 @@ class _Trial:
         arm.move_z(dz, speed, acc, timeout_s=timeout, wait=False)
         t0 = clock.now()
         while True:
-            if self.serve() == "stop":
+            action = self.serve()
+            if action == "stop":
                 self.hook_stop()
                 return
+            if action == "regrasp":
+                arm.stop()
+                self._regrasping = True
+                try:
+                    self.close_gripper(self.regrasp_target)
+                finally:
+                    self._regrasping = False
+                remaining = target - arm.pose()[2]
+                if remaining > 0.3:
+                    timeout = motion_timeout(remaining, speed, acc, self.p["motion_margin_s"])
+                    arm.move_z(remaining, speed, acc, timeout_s=timeout, wait=False)
+                    t0 = clock.now()
+                self.event(f"lift resumed after regrasp ({remaining:.1f} mm to go)")
+                continue
             z = arm.pose()[2]
             if abs(z - target) < 0.3:
                 break

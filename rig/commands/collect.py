@@ -62,12 +62,17 @@ def _slip_reflex(args, clock):
                       max_regrasps=args.max_regrasps)
 
 
+RESCUE_MM = 2.0
+
+
 def print_monitor_summary(summary: dict, obj_dir) -> None:
     """Per trial: the monitor's decision and its delay after the simulator's slip onset (simulated rig), and
-    how many slipping grasps the reflex rescued (the object still lifted at the end)."""
+    how many slipping grasps the reflex rescued: the object was carried off the table (at least RESCUE_MM at
+    the top of the lift; the slip before the reflex acted took the rest of the lift)."""
     from protocols.trial_files import read_trial
     print("  monitor:")
     rescued = slipping = 0
+    carried = []
     for r in summary["trials"]:
         if r["status"] != "done":
             continue
@@ -84,9 +89,12 @@ def print_monitor_summary(summary: dict, obj_dir) -> None:
         print(f"    {r['trial']}: {decision}{delay}{extra}{failed}, skipped {mon.get('skipped', 0)} frames")
         if r["label"] == 0 and grasp:
             slipping += 1
-            rescued += grasp.get("object_lift_mm", 0.0) > 0.5 * summary.get("lift_mm", 30.0)
+            if grasp.get("object_lift_mm", 0.0) >= RESCUE_MM:
+                rescued += 1
+                carried.append(grasp["object_lift_mm"])
     if slipping:
-        print(f"  reflex: {rescued} of {slipping} slipping grasps ended with the object lifted")
+        lifted = f" (carried {sum(carried) / len(carried):.1f} mm on average)" if carried else ""
+        print(f"  reflex: {rescued} of {slipping} slipping grasps ended with the object lifted{lifted}")
 
 
 def run(args: argparse.Namespace) -> int:
