@@ -54,7 +54,8 @@ _T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 
 RESULT = "result.json"
 SETTINGS = "experiment.json"
 # Settings that change the numbers: a rerun into the same OUT must match them.
-_BINDING = ("data", "seq_len", "epochs", "lr", "batch_size", "seed", "backbone", "backbone_weights", "folds")
+_BINDING = ("data", "seq_len", "epochs", "lr", "batch_size", "seed", "backbone", "backbone_weights", "folds",
+            "kernels", "relative")
 
 
 @dataclass
@@ -72,6 +73,10 @@ class ExperimentConfig:
     backbone_weights: str | None = None
     configs: list[str] = field(default_factory=lambda: list(CONFIGS))
     progress: bool = True
+    # The paper's network (equal kernels, absolute inputs), as docs/RESULTS.md was measured; `rig train`'s own
+    # defaults differ (3,5 and relative inputs).
+    kernels: list[int] = field(default_factory=lambda: [5, 5])
+    relative: bool = False
 
 
 # ------------------------------------------------------------------------------------------------ folds
@@ -210,7 +215,8 @@ class Experiment:
         tcfg = TrainConfig(dataset=str(ds.root), out=str(run), model=model, modality=modality,
                            backbone=self.cfg.backbone, backbone_weights=None if self.injected else self.settings["backbone"]["weights"],
                            epochs=self.cfg.epochs, lr=self.cfg.lr, batch_size=self.cfg.batch_size,
-                           seed=self.cfg.seed, resume=resume, device="cpu", progress=False)
+                           seed=self.cfg.seed, resume=resume, device="cpu", progress=False,
+                           kernels=list(self.cfg.kernels), relative=self.cfg.relative)
         summary = train(tcfg, backbone=self.backbone, preprocess=self.preprocess,
                         preprocess_id=self.preprocess_id)
         net, spec, extra = load_checkpoint(run / "checkpoint.pt")
@@ -239,7 +245,8 @@ class Experiment:
         self.settings = {"data": str(self.data), "seq_len": self.cfg.seq_len, "epochs": self.cfg.epochs,
                          "lr": self.cfg.lr, "batch_size": self.cfg.batch_size, "seed": self.cfg.seed,
                          "backbone": bb, "backbone_weights": bb["weights"], "folds": folds,
-                         "configs": [f"{m}/{mod}" for m, mod in self.configs]}
+                         "configs": [f"{m}/{mod}" for m, mod in self.configs],
+                         "kernels": list(self.cfg.kernels), "relative": self.cfg.relative}
         self._check_settings(self.settings)
         self.log(f"leave-one-object-out over {len(objects)} objects, {len(self.configs)} configs, "
                  f"backbone: {bb['note']}")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 
+from rig.commands.train import parse_kernels
 from rig.errors import UserError
 
 
@@ -30,6 +31,10 @@ def register(sub) -> None:
     li.add_argument("--configs", default=None,
                     help="comma-separated MODEL/MODALITY to run (default: cnn-mstcn/both, cnn-tcn/both, "
                          "cnn-lstm/both, cnn-mstcn/visual, cnn-mstcn/tactile)")
+    li.add_argument("--kernels", type=parse_kernels, default=[5, 5],
+                    help="branch kernels (default 5,5: the paper's network, as docs/RESULTS.md)")
+    li.add_argument("--relative", action=argparse.BooleanOptionalAction, default=False,
+                    help="window-relative inputs (default off: the paper's inputs)")
     li.add_argument("--no-progress", action="store_true", help="no progress bars")
     li.set_defaults(handler=_li2018)
 
@@ -42,7 +47,7 @@ def _li2018(args: argparse.Namespace) -> int:
     cfg = ExperimentConfig(data=args.data, out=args.out, epochs=args.epochs, lr=args.lr,
                            batch_size=args.batch_size, seq_len=args.seq_len, seed=args.seed,
                            backbone=args.backbone, backbone_weights=args.backbone_weights, configs=configs,
-                           progress=not args.no_progress)
+                           progress=not args.no_progress, kernels=args.kernels, relative=args.relative)
     report = run_experiment(cfg)
     print(format_report(report), end="")
     print(f"wrote {args.out}/results.md and {args.out}/results.json")

@@ -6,7 +6,7 @@ import argparse
 from rig.errors import UserError
 
 
-def _kernels(text: str) -> list[int]:
+def parse_kernels(text: str) -> list[int]:
     try:
         ks = [int(k) for k in text.split(",") if k.strip()]
     except ValueError:
@@ -33,10 +33,10 @@ def register(sub) -> None:
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: rig.train.DEFAULT_LR)")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--kernels", type=_kernels, default=[3, 5],
+    p.add_argument("--kernels", type=parse_kernels, default=[3, 5],
                    help="branch kernels of the visual/tactile MS-TCN: 3,5 (default, truly multi-scale) or 5,5 "
                         "(the paper's code: equal kernels)")
-    p.add_argument("--fusion-kernels", type=_kernels, default=[3, 3], help="branch kernels of the fusion MS-TCN")
+    p.add_argument("--fusion-kernels", type=parse_kernels, default=[3, 3], help="branch kernels of the fusion MS-TCN")
     p.add_argument("--relative", action=argparse.BooleanOptionalAction, default=True,
                    help="pair each frame's input with its change since the window's first frame (default on; "
                         "--no-relative gives the paper's inputs)")
