@@ -559,9 +559,13 @@ class SimXArmAPI:
         grasped after having moved (so a stall on an object also returns 0)."""
         if not timeout or not isinstance(timeout, (int, float)) or timeout <= 0:
             timeout = 10
-        expired = self._now() + timeout
+        # A budget of 0.1 s polls rather than a deadline: each poll sleeps 0.1 s of simulated time, so the
+        # timeout still holds, and at unlimited simulation speed a slow poller sees every status it would see
+        # on the robot instead of finding the deadline passed after a few polls.
+        polls = int(round(timeout / 0.1))
         start_move, not_started, failed = False, 0, 0
-        while self._connected and self._now() < expired:
+        while self._connected and polls > 0:
+            polls -= 1
             code, status = self.get_gripper_status()
             failed = 0 if code == 0 else failed + 1
             if code == 0:

@@ -264,7 +264,12 @@ def test_wait_motion_bounds_a_move_started_without_wait(rig):
 
 
 def test_stop_from_another_thread_interrupts_a_waiting_move(rig):
-    timer = threading.Thread(target=lambda: (rig.clock.sleep(0.5), rig.arm.stop()))
+    def stop_half_a_second_into_the_move():
+        rig.clock.wait_until(rig.clock.now() + 30.0, predicate=lambda: rig.world.snapshot().arm_moving)
+        rig.clock.sleep(0.5)
+        rig.arm.stop()
+
+    timer = threading.Thread(target=stop_half_a_second_into_the_move)    # not before the move has begun
     timer.start()
     with pytest.raises(ArmInterrupted):
         rig.arm.move_z(-150, 10, 100)                                 # 15 s if nobody stops it
@@ -324,7 +329,9 @@ def test_gripper_timeout_is_bounded_on_the_clock(rig):
     t0 = rig.clock.now()
     with pytest.raises(ArmTimeout, match="gripper still moving"):
         rig.arm.set_gripper_mm(0.0, timeout_s=0.5, speed=100)         # 2 mm/s: 43 s to close
-    assert rig.clock.now() - t0 < 1.0
+    # Simulated time runs on while this thread is descheduled (unlimited speed), so allow slack; closing
+    # would have taken 43 s.
+    assert rig.clock.now() - t0 < 5.0
 
 
 # ------------------------------------------------------------------------------------------------- faults
