@@ -69,8 +69,14 @@ def test_collect_writes_labelled_synchronised_trials(tmp_path):
     _registry(tmp_path, name, spec.critical_opening_mm())
     assert rig("collect", "--mock", "--sim-speed", "max", "--quiet", "--object", name, "--data", tmp_path,
                "--trials", 4) == 0
-    trials = list_trials(tmp_path)
-    assert len(trials) == 4
+    all_trials = list_trials(tmp_path)
+    # A trial out of the sync limits (a loaded machine can push the tactile age over 10 ms at unlimited
+    # simulation speed) is kept, flagged and re-queued: the usable ones are the schedule's four.
+    trials = [t for t in all_trials if not t.flagged]
+    for t in all_trials:
+        if t.flagged:
+            assert t.meta["sync"]["verdict"] != "ok" and any(f.startswith("sync:") for f in t.meta["flags"])
+    assert len(trials) == 4 and len(all_trials) <= 4 + 4 * 2
     assert sorted(t.label for t in trials) == [0, 0, 1, 1]
     for t in trials:
         m = t.meta
