@@ -12,7 +12,7 @@ import threading
 import time
 from pathlib import Path
 
-from rig.bench_monitor import DOC_PATH
+from rig.bench_monitor import DOC_PATH, write_section
 
 ACQ_START, ACQ_END = "<!-- bench:acquisition -->", "<!-- /bench:acquisition -->"
 LEARN_START, LEARN_END = "<!-- bench:learning -->", "<!-- /bench:learning -->"
@@ -28,19 +28,6 @@ def machine_line() -> str:
     except OSError:
         pass
     return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}"
-
-
-def write_section(start: str, end: str, lines: list[str], path: Path = DOC_PATH) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    block = "\n".join([start, *lines, end])
-    text = path.read_text() if path.exists() else "# Benchmarks\n\nWritten by `rig bench NAME`; rerun to refresh.\n"
-    if start in text and end in text:
-        pre, rest = text.split(start, 1)
-        text = pre + block + rest.split(end, 1)[1]
-    else:
-        text = text.rstrip("\n") + "\n\n" + block + "\n"
-    path.write_text(text)
-    return path
 
 
 class _RecorderCPU:

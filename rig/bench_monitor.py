@@ -201,19 +201,24 @@ def format_table(rows: list[BenchRow]) -> list[str]:
     return lines
 
 
-def write_doc(lines: list[str], path: Path = DOC_PATH) -> Path:
-    """Put this benchmark's section into docs/BENCHMARKS.md, leaving other benchmarks' sections alone."""
+def write_section(start: str, end: str, lines: list[str], path: Path = DOC_PATH) -> Path:
+    """Put one benchmark's section (between its `start` and `end` markers) into docs/BENCHMARKS.md, leaving
+    every other section alone."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    block = "\n".join([SECTION_START, *lines, SECTION_END])
+    block = "\n".join([start, *lines, end])
     text = path.read_text() if path.exists() else "# Benchmarks\n\nWritten by `rig bench NAME`; rerun to refresh.\n"
-    if SECTION_START in text and SECTION_END in text:
-        pre, rest = text.split(SECTION_START, 1)
-        post = rest.split(SECTION_END, 1)[1]
-        text = pre + block + post
+    if start in text and end in text:
+        pre, rest = text.split(start, 1)
+        text = pre + block + rest.split(end, 1)[1]
     else:
         text = text.rstrip("\n") + "\n\n" + block + "\n"
     path.write_text(text)
     return path
+
+
+def write_doc(lines: list[str], path: Path = DOC_PATH) -> Path:
+    """This benchmark's section of docs/BENCHMARKS.md."""
+    return write_section(SECTION_START, SECTION_END, lines, path)
 
 
 def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | None = None,
