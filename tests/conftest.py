@@ -2,6 +2,7 @@
 import os
 
 import pytest
+import torch
 
 for var in [v for v in os.environ if v.startswith("CAN_")]:
     os.environ.pop(var)
@@ -55,3 +56,12 @@ def acceptance_catalog(tmp_path_factory):
     path = tmp_path_factory.mktemp("catalog") / "unseen.toml"
     path.write_text(ACCEPTANCE_CATALOG)
     return path
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Small models on a shared 2-core machine: a second intra-op thread mostly waits for a core."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

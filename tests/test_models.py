@@ -13,12 +13,8 @@ from rig.models.tcn import TCN, MultiScaleTCN, receptive_field
 
 
 @pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """These models are tiny: on a shared 2-core machine, intra-op threads only add synchronisation stalls."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+def _one_thread(one_torch_thread):
+    """These models are small: one intra-op thread is faster on a shared 2-core machine."""
 
 
 TCN_VARIANTS = [

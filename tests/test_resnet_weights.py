@@ -10,12 +10,8 @@ from rig.models.resnet import resnet18, resnet34
 
 
 @pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """On a shared 2-core machine a second intra-op thread mostly waits for a core; one is faster here."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+def _one_thread(one_torch_thread):
+    """These models are small: one intra-op thread is faster on a shared 2-core machine."""
 
 
 def torchvision_layout(blocks):
