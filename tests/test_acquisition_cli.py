@@ -126,7 +126,9 @@ def test_killed_collection_resumes_without_touching_completed_trials(tmp_path):
     assert rig("collect", "--mock", "--sim-speed", "max", "--quiet", "--object", name, "--data", tmp_path,
                "--trials", 4, "--resume") == 0
     after = sorted(p for p in obj.glob("trial_*") if not p.name.endswith(".partial"))
-    assert len(after) == 4 and not list(obj.glob("*.partial"))
+    usable = [p for p in after if not json.loads((p / "meta.json").read_text()).get("flags")]
+    assert len(usable) == 4 and not list(obj.glob("*.partial"))    # re-queued out-of-limits trials come on top
+    assert json.loads((obj / "session.json").read_text())["status"] == "complete"
     for p in completed:
         assert _digest(p) == before[p.name], f"{p.name} changed on resume"
 

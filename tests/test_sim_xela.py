@@ -181,9 +181,12 @@ def _drain(drv, clock):
 
 def test_rates_baseline_and_idle_counts(sim_rig):
     clock, world, sim, drv = sim_rig
+    t_start = clock.now()
     bl = drv.record_baseline(0.3)
+    # The baseline drifts slowly: compare with the simulator's at the middle of the averaging window (at
+    # unlimited speed the clock has run on by the time record_baseline returns).
     for s in range(2):
-        np.testing.assert_allclose(bl[s].reshape(16, 3), sim.baseline_counts(s, clock.now()), atol=3)
+        np.testing.assert_allclose(bl[s].reshape(16, 3), sim.baseline_counts(s, t_start + 0.15), atol=3)
     assert np.all(np.abs(bl[..., :2] - BASE_XY) <= 620) and np.all(np.abs(bl[..., 2] - BASE_Z) <= 520)
     _drain(drv, clock)
     t0 = clock.now()
@@ -218,14 +221,24 @@ def _lift_and_track(clock, world, drv, bl, seconds=1.8):
     up = list(world.geometry.grasp_pose())
     up[2] += 30.0
     _drain(drv, clock)
-    world.arm.move_linear(up, 20.0, 200.0)
-    t_end = clock.now() + seconds
-    track = []
-    while clock.now() < t_end:
-        clock.wait_until(clock.now() + 0.1)
-        left = drv.latest()[0]
-        d = left.xyz.astype(float) - bl[0]
-        track.append((world.snapshot().rel_disp_mm, _cop(d[..., 2])[0], d[..., 1].sum(), d[..., 2].sum()))
+    # Hold simulated time to this sampler (unlimited speed would otherwise run ahead of a slow test thread
+    # and leave too few samples of the early lift).
+    seen = {"t": clock.now()}
+    lead, clock.max_lead_s = clock.max_lead_s, 0.15     # above the 0.1 s sampling step
+    clock.add_consumer("track", lambda: seen["t"])
+    try:
+        world.arm.move_linear(up, 20.0, 200.0)
+        t_end = clock.now() + seconds
+        track = []
+        while clock.now() < t_end:
+            clock.wait_until(seen["t"] + 0.1)     # the clock leads by <= 0.15 s: samples <= 0.15 s apart
+            seen["t"] = clock.now()
+            left = drv.latest()[0]
+            d = left.xyz.astype(float) - bl[0]
+            track.append((world.snapshot().rel_disp_mm, _cop(d[..., 2])[0], d[..., 1].sum(), d[..., 2].sum()))
+    finally:
+        clock.remove_consumer("track")
+        clock.max_lead_s = lead
     return np.array(track)
 
 
