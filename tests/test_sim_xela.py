@@ -224,14 +224,14 @@ def _lift_and_track(clock, world, drv, bl, seconds=1.8):
     # Hold simulated time to this sampler (unlimited speed would otherwise run ahead of a slow test thread
     # and leave too few samples of the early lift).
     seen = {"t": clock.now()}
-    lead, clock.max_lead_s = clock.max_lead_s, 0.15     # above the 0.1 s sampling step
+    lead, clock.max_lead_s = clock.max_lead_s, 0.08     # above the 0.05 s sampling step
     clock.add_consumer("track", lambda: seen["t"])
     try:
         world.arm.move_linear(up, 20.0, 200.0)
         t_end = clock.now() + seconds
         track = []
         while clock.now() < t_end:
-            clock.wait_until(seen["t"] + 0.1)     # the clock leads by <= 0.15 s: samples <= 0.15 s apart
+            clock.wait_until(seen["t"] + 0.05)    # the clock leads by <= 0.08 s: samples <= 0.08 s apart
             seen["t"] = clock.now()
             left = drv.latest()[0]
             d = left.xyz.astype(float) - bl[0]
