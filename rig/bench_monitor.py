@@ -41,6 +41,7 @@ class BenchRow:
     backbone: str
     mode: str
     backend: str
+    isolation: str
     frames_recorded: int
     frames_monitored: int
     skipped: int
@@ -95,7 +96,7 @@ def _widths(spec, cfg: dict) -> list[float]:
 
 
 def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, threads: int | None,
-               label: str, keep_frames: bool = False) -> tuple[BenchRow, list]:
+               label: str, keep_frames: bool = False, isolation: str = "process") -> tuple[BenchRow, list]:
     """Grasp-lift trials for `seconds` of recording with the monitor attached; returns the row and, with
     keep_frames, the committed trial folders (for the accuracy replay)."""
     from protocols.grasp_lift import run_grasp_lift
@@ -109,14 +110,18 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
         def place_object(self, object, trial_label):
             rig.sim.world.place_object()
 
-    monitor = StreamingMonitor(parts, mode=mode, threads=threads)
+    if isolation == "process":
+        from rig.monitor.process import MonitorProcess
+        monitor = MonitorProcess(parts, mode=mode, threads=threads)
+    else:
+        monitor = StreamingMonitor(parts, mode=mode, threads=threads)
     worker = MonitorWorker(monitor, clock=rig.devices.clock, on_failure="stop")
     reflex = SlipReflex(worker, on_slip="log")
     hooks = combine(_Place(), reflex)
     fps = float(cfg["camera"]["fps"])
     spec = rig.sim.world.obj
     widths = _widths(spec, cfg)
-    row = BenchRow(parts.backbone.name if parts.backbone is not None else "-", mode, monitor.backend,
+    row = BenchRow(parts.backbone.name if parts.backbone is not None else "-", mode, monitor.backend, isolation,
                    0, 0, 0, 0, 0.0)
     kept = []
     try:
@@ -154,7 +159,7 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
                 shutil.rmtree(res.path, ignore_errors=True)
             k += 1
     finally:
-        reflex.close()
+        reflex.close()                           # stops the worker (and its monitor process)
     return row, kept
 
 
@@ -189,11 +194,12 @@ def replay_agreement(parts, trial_dirs: list, threads: int | None, max_frames: i
 
 
 def format_table(rows: list[BenchRow]) -> list[str]:
-    head = ("| backbone | mode | backend chosen | latency p50 ms | p95 ms | max ms | compute p50 ms | rate Hz | "
+    head = ("| backbone | mode | backend chosen | runs in | latency p50 ms | p95 ms | max ms | compute p50 ms | rate Hz | "
             "frames | skipped | recording lost | trials | slip delay median (frames) | missed / false slips |")
-    lines = [head, "|" + "---|" * 14]
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
-        lines.append(f"| {r.backbone} | {r.mode} | {r.backend} | {r.pct(r.latency_ms, 50):.1f} | "
+        where = "own process" if r.isolation == "process" else "recorder's process"
+        lines.append(f"| {r.backbone} | {r.mode} | {r.backend} | {where} | {r.pct(r.latency_ms, 50):.1f} | "
                      f"{r.pct(r.latency_ms, 95):.1f} | {max(r.latency_ms) if r.latency_ms else float('nan'):.1f} | "
                      f"{r.pct(r.compute_ms, 50):.1f} | {r.rate_hz:.1f} | {r.frames_recorded} | {r.skipped} | "
                      f"{r.recording_dropped} | {r.trials} | {r.pct(r.slip_delays_frames, 50):.1f} | "
@@ -223,7 +229,7 @@ def write_doc(lines: list[str], path: Path = DOC_PATH) -> Path:
 
 def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | None = None,
               config: str | None = None, backbones=BENCH_BACKBONES, modes=BENCH_MODES, doc: Path | None = DOC_PATH,
-              out=None) -> list[BenchRow]:
+              out=None, isolations=("process",)) -> list[BenchRow]:
     import torch
 
     from rig.build import build_rig
@@ -250,12 +256,15 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
         with build_rig(cfg, mock=True, sim_speed=1.0) as rig:
             rig.devices.arm.enable()
             for bb, parts in parts_by_bb.items():
-                for mode in modes:
-                    print(f"bench monitor: {bb} {mode}: {seconds:g} s of recording ...", file=out, flush=True)
-                    row, trials = run_config(rig, cfg, parts, mode, seconds, scratch, threads, f"{bb}-{mode}",
-                                             keep_frames=(mode == modes[0]))
-                    kept.setdefault(bb, []).extend(trials)
-                    rows.append(row)
+                for isolation in isolations:
+                    for mode in modes:
+                        print(f"bench monitor: {bb} {mode} ({isolation}): {seconds:g} s of recording ...", file=out,
+                              flush=True)
+                        row, trials = run_config(rig, cfg, parts, mode, seconds, scratch, threads,
+                                                 f"{bb}-{mode}-{isolation}", isolation=isolation,
+                                                 keep_frames=(mode == modes[0] and isolation == isolations[0]))
+                        kept.setdefault(bb, []).extend(trials)
+                        rows.append(row)
         # The replay runs with the simulated rig closed: it measures agreement, not speed.
         if "fastest" in modes and "fp32" in modes:
             for bb, trials in kept.items():
@@ -304,6 +313,11 @@ def register_bench(sub) -> None:
                    help="a trained run folder (default: randomly initialised models, timings only)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     p.add_argument("--config", default=None, help="rig config TOML")
+    p.add_argument("--isolation", choices=("process", "thread", "both"), default="process",
+                   help="where the monitor runs: its own process (default, as `rig collect --monitor`), a thread "
+                        "of the recorder's process, or both (one row each)")
+    p.add_argument("--backbones", default=",".join(BENCH_BACKBONES),
+                   help="comma-separated backbones without --model (default resnet18,resnet34)")
     p.add_argument("--no-doc", action="store_true", help="do not write docs/BENCHMARKS.md")
     p.set_defaults(handler=_handler)
 
@@ -312,6 +326,11 @@ def _handler(args: argparse.Namespace) -> int:
     from rig.errors import UserError
     if not args.seconds > 0:
         raise UserError("--seconds must be > 0")
+    isolations = ("process", "thread") if args.isolation == "both" else (args.isolation,)
+    backbones = tuple(b.strip() for b in args.backbones.split(",") if b.strip())
+    unknown = sorted(set(backbones) - {"resnet18", "resnet34", "efficientnet_lite0"})
+    if unknown:
+        raise UserError(f"--backbones: unknown {', '.join(unknown)} (resnet18, resnet34, efficientnet_lite0)")
     run_bench(seconds=args.seconds, model=args.model, threads=args.threads, config=args.config,
-              doc=None if args.no_doc else DOC_PATH)
+              doc=None if args.no_doc else DOC_PATH, isolations=isolations, backbones=backbones)
     return 0

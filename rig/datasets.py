@@ -13,7 +13,16 @@ The manifest only points at trial files; the raw frames and raw tactile counts s
 them, so the visual and tactile inputs are always derived from the originals (rig.features, rig.tactile_encoding).
 
 Windows: stride 1 over each trial's valid frames (first..last inclusive), so 21 valid frames and seq_len 13 give
-9 windows, as in the paper. Every window of a trial carries the trial's label (the protocol's schedule label, or
+9 windows, as in the paper. With `lead_in` N > 0, windows may also start up to N frames before the first valid
+frame (the trial row's "frames" range): with N = seq_len - 1 there is a window ending at every valid frame, the
+first ending at the lift's first frame. That is what an online monitor sees early in a lift, so a model for
+`rig collect --monitor` should be trained on them (the paper's windows alone taught ours to decide only once 13
+lift frames had passed: 10-12 frames late, docs/BENCHMARKS.md). But a slip trial's earliest lift windows show no
+slip yet: labelled "slip", they taught the model that every lift starts as a slip (a false decision on 40 of 40
+stable test trials). So, with a lead-in, a slip trial's windows start counting where its recording shows the
+slip: from the first frame whose evidence image track (protocols.evidence: how far the object has moved down
+relative to the fingers since the lift began) reaches `slip_visible_mm`; the earlier ones are left out, not
+relabelled. A trial without a reliable track keeps all its windows. Every window of a trial carries the trial's label (the protocol's schedule label, or
 the evidence label with `label="evidence"`). Splits are by object so test objects are never seen in training;
 a seeded fraction split is stratified by category (meta "category", else the simulated catalog).
 """
@@ -35,6 +44,7 @@ from rig.errors import UserError
 MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = "rig-dataset"
 MANIFEST_VERSION = 1
+SLIP_VISIBLE_MM = 1.0                 # image-track displacement at which a slip counts as shown (lead-in only)
 SPLITS = ("train", "val", "test")
 LABEL_NAMES = {0: "slip", 1: "stable"}
 
@@ -208,12 +218,41 @@ def trial_windows(first: int, last: int, seq_len: int) -> list[int]:
     return list(range(first, last - seq_len + 2))
 
 
+def window_frames(first: int, last: int, lead_in: int) -> tuple[int, int]:
+    """The frame range windows draw from: the valid frames, extended back by `lead_in` (not before frame 0)."""
+    return max(0, int(first) - int(lead_in)), int(last)
+
+
+def slip_visible_frame(trial: Trial, visible_mm: float = SLIP_VISIBLE_MM) -> int | None:
+    """The first frame whose evidence image track reaches `visible_mm` (the track starts at the first lift
+    frame); None without a reliable track or when it never gets there."""
+    ev = trial.meta.get("evidence") or {}
+    track = ev.get("image_track_mm")
+    if not isinstance(track, list) or not ev.get("image_reliable"):
+        return None
+    phases = [r.get("phase") for r in trial.frames]
+    if "lift" not in phases:
+        return None
+    lift0 = phases.index("lift")
+    return next((lift0 + k for k, v in enumerate(track) if v is not None and v >= visible_mm), None)
+
+
+def trial_frames(trial_row: dict) -> tuple[int, int]:
+    """[lo, hi] (inclusive) of the frames a manifest trial row's windows use: its "frames" range when the
+    dataset was built with a lead-in, else its valid frames."""
+    lo, hi = trial_row.get("frames", trial_row["valid_frames"])
+    return int(lo), int(hi)
+
+
 def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule", drop_flagged: bool = False,
                   test_objects=None, val_objects=None, test_frac: float = 0.25, val_frac: float = 0.15,
                   seed: int = 0, sensors: int = 2, catalog: dict | None = None,
-                  objects: list[str] | None = None, cache_root=None) -> "Dataset":
+                  objects: list[str] | None = None, cache_root=None, lead_in: int = 0,
+                  slip_visible_mm: float = SLIP_VISIBLE_MM) -> "Dataset":
     """Scan DATA, window every usable trial, split by object, check the split, write DATASET/manifest.json.
 
+    lead_in: frames before the first valid frame that windows may start in (module docstring); 0 = the paper's.
+    slip_visible_mm: with a lead-in, a slip trial's windows must end where its image track shows this much slip.
     cache_root: a folder whose cache/ holds the feature cache (default: the dataset folder). Datasets over the
     same DATA (the folds of a cross-validation) can share one, so every frame goes through a backbone once."""
     data_dir = Path(data_dir).resolve()
@@ -226,6 +265,9 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
         raise UserError(f"--label must be 'schedule' or 'evidence', not {label!r}")
     if sensors not in (1, 2):
         raise UserError("--sensors must be 1 or 2")
+    if not 0 <= lead_in < seq_len:
+        raise UserError(f"--lead-in must lie in [0, {seq_len - 1}] (seq_len - 1 gives a window ending at every "
+                        f"valid frame)")
     sensor_ids = list(range(sensors))
     try:
         trials = list_trials(data_dir, objects=objects)
@@ -248,14 +290,18 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
         if lab not in (0, 1):
             raise UserError(f"{tr.path}: label {lab!r} is neither 0 (slip) nor 1 (stable)")
         first, last = tr.valid_frames
-        starts = trial_windows(first, last, seq_len)
+        lo, hi = window_frames(first, last, lead_in)
+        starts = trial_windows(lo, hi, seq_len)
+        visible = slip_visible_frame(tr, slip_visible_mm) if lead_in and lab == 0 else None
+        if visible is not None:
+            starts = [st for st in starts if st + seq_len - 1 >= visible]
         if not starts:
             skipped[f"fewer than {seq_len} valid frames"] += 1
             continue
         kind = tactile_kind(tr)
         tactile_handler(kind).check_trial(tr, sensor_ids)
         kinds.add(kind)
-        rows.append((tr, int(lab), first, last, starts, object_category(tr, catalog), kind))
+        rows.append((tr, int(lab), (first, last), (lo, hi, visible), starts, object_category(tr, catalog), kind))
     if not rows:
         reasons = ", ".join(f"{n} {why}" for why, n in skipped.items()) or "none usable"
         raise UserError(f"no usable trials under {data_dir} ({reasons})")
@@ -270,18 +316,23 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
     split = split_objects(categories, test_objects, val_objects, test_frac, val_frac, seed)
 
     trial_rows, windows = [], []
-    for tr, lab, first, last, starts, cat, _ in rows:
+    for tr, lab, valid, frames, starts, cat, _ in rows:
         rel = tr.path.relative_to(data_dir).as_posix()
         s = split[tr.object]
-        trial_rows.append({"path": rel, "object": tr.object, "category": cat, "label": lab, "split": s,
-                           "valid_frames": [first, last], "n_frames": tr.n_frames, "flagged": tr.flagged})
+        row = {"path": rel, "object": tr.object, "category": cat, "label": lab, "split": s,
+               "valid_frames": list(valid), "n_frames": tr.n_frames, "flagged": tr.flagged}
+        if lead_in:
+            row["frames"] = list(frames[:2])
+            row["slip_visible_frame"] = frames[2]
+        trial_rows.append(row)
         windows += [{"trial": rel, "start": st, "label": lab, "object": tr.object, "category": cat, "split": s}
                     for st in starts]
 
     manifest = {
         "format": MANIFEST_FORMAT, "version": MANIFEST_VERSION,
         "data": str(data_dir), "data_relative": os.path.relpath(data_dir, out_dir.resolve()),
-        "seq_len": seq_len, "stride": 1, "label_source": label, "drop_flagged": drop_flagged,
+        "seq_len": seq_len, "stride": 1, "lead_in": int(lead_in),
+        "slip_visible_mm": float(slip_visible_mm) if lead_in else None, "label_source": label, "drop_flagged": drop_flagged,
         "split_params": {"test_objects": _parse_names(test_objects), "val_objects": _parse_names(val_objects),
                          "test_frac": test_frac, "val_frac": val_frac, "seed": seed},
         "skipped": dict(skipped),

@@ -11,9 +11,11 @@ from collections import defaultdict
 from pathlib import Path
 
 
+from rig.decision_timing import decision_timing, format_timing
 from rig.errors import UserError
 
 CLASS_NAMES = ["slip", "stable"]
+SLIP_CLASS = 0
 # The paper's Table (CNN-MSTCN, visual + tactile, its own dataset), printed under a comparison for reference.
 PAPER = {"model": "cnn-mstcn (paper)", "accuracy": 0.9696, "precision": 0.9519, "recall": 0.9900, "f1": 0.9706}
 
@@ -78,6 +80,18 @@ def _load_model(run: Path, config: dict):
     return model, spec, extra
 
 
+def every_lift_window(ds):
+    """The dataset with every window of its frame ranges, none left out for not showing the slip yet: what an
+    online monitor meets (for the decision timing)."""
+    from rig.datasets import Dataset, trial_frames, trial_windows
+    windows = []
+    for t in ds.trials():
+        lo, hi = trial_frames(t)
+        windows += [{"trial": t["path"], "start": st, "label": t["label"], "object": t["object"],
+                     "category": t["category"], "split": t["split"]} for st in trial_windows(lo, hi, ds.seq_len)]
+    return Dataset(ds.root, {**ds.manifest, "windows": windows})
+
+
 def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=None, preprocess_id=None,
                  device: str = "auto", progress: bool = True, write: bool = True) -> dict:
     """Metrics of RUN's best checkpoint on DATASET's split; writes RUN/metrics.json (metrics_<split>.json for
@@ -125,7 +139,14 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
     y_pred = probs.argmax(1).tolist()
     y_true = bank.labels.tolist()
     m = compute_metrics(y_true, y_pred)
-    m.update({"split": split, "dataset": str(Path(ds.root).resolve()), "loss": loss,
+    timing_bank, timing_probs = bank, probs
+    if any("slip_visible_frame" in t for t in ds.trials(split)):
+        # Training left out slip windows from before the slip showed; the monitor sees them all.
+        timing_bank = WindowBank(every_lift_window(ds), split, cache, spec["modality"] != "visual", tactile_cache)
+        timing_probs, _ = predict(model, timing_bank, ctx.device)
+    timing = decision_timing(ds.data_dir, ds.trials(split), timing_bank.trials, timing_bank.starts,
+                             timing_probs[:, SLIP_CLASS].tolist(), ds.seq_len)
+    m.update({"split": split, "dataset": str(Path(ds.root).resolve()), "loss": loss, "decision_timing": timing,
               "per_object": accuracy_by(bank.objects, y_true, y_pred),
               "per_category": accuracy_by(bank.categories, y_true, y_pred),
               "checkpoint_epoch": extra.get("epoch"), "val_acc": extra.get("val_acc"),
@@ -156,6 +177,8 @@ def format_metrics(m: dict) -> str:
              "accuracy per object: " + ", ".join(f"{o} {100 * v['accuracy']:.1f} %" for o, v in m["per_object"].items()),
              "accuracy per category: " + ", ".join(f"{c} {100 * v['accuracy']:.1f} %"
                                                    for c, v in m["per_category"].items())]
+    if m.get("decision_timing"):
+        lines.append(format_timing(m["decision_timing"]))
     return "\n".join(lines)
 
 

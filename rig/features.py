@@ -215,10 +215,12 @@ class FeatureCache:
 
 
 def window_needs(dataset, splits=None) -> dict[str, list[int]]:
-    """trial -> the frames its windows use (the valid range), for the given splits (all when None)."""
+    """trial -> the frames its windows use (the valid range, with any lead-in), for the given splits (all when
+    None)."""
+    from rig.datasets import trial_frames
     needs = {}
     for t in dataset.trials():
         if splits is None or t["split"] in splits:
-            first, last = t["valid_frames"]
+            first, last = trial_frames(t)
             needs[t["path"]] = list(range(first, last + 1))
     return needs

@@ -40,7 +40,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from rig.datasets import Dataset, load_dataset, tactile_handler
+from rig.datasets import Dataset, load_dataset, tactile_handler, trial_frames
 from rig.errors import UserError
 
 DEFAULT_LR = 1e-3
@@ -206,7 +206,7 @@ class WindowBank:
         if handler is not None and handler.image_source:
             tactile_cache = tactile_cache or _sibling_cache(ds, cache, handler.image_source, split)
         for t in trials:
-            first, last = t["valid_frames"]
+            first, last = trial_frames(t)
             frames = list(range(first, last + 1))
             offsets[t["path"]] = (row, first)
             row += len(frames)

@@ -136,3 +136,42 @@ def test_cli_build_and_info(data, tmp_path, capsys, monkeypatch):
         assert word in out
     assert run_cli(["dataset", "info", "--dataset", str(tmp_path / "missing")], monkeypatch) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_lead_in_windows_reach_back_before_the_lift(data, tmp_path):
+    plain = build_dataset(data, tmp_path / "plain", seq_len=13, test_objects="cube_a,ball_a", val_objects="can_a")
+    lead = build_dataset(data, tmp_path / "lead", seq_len=13, test_objects="cube_a,ball_a", val_objects="can_a",
+                         lead_in=12)
+    # 21 valid frames (3..23) behind only 3 pre-lift frames: a lead-in of 12 is cut at frame 0, so windows start
+    # at 0..11 (3 more per trial than the paper's 3..11) and the first ends at frame 12 (lift frame 9).
+    starts = sorted({w["start"] for w in lead.windows() if w["trial"] == "cube_a/trial_000"})
+    assert starts == list(range(0, 23 - 13 + 2))
+    assert len(lead.windows()) == len(plain.windows()) + 6 * 4 * 3
+    row = next(t for t in lead.trials() if t["path"] == "cube_a/trial_000")
+    assert row["valid_frames"] == [3, 23] and row["frames"] == [0, 23]
+    assert lead.manifest["lead_in"] == 12 and plain.manifest["lead_in"] == 0
+    assert "frames" not in plain.trials()[0]
+    from rig.features import window_needs
+    assert window_needs(lead)["cube_a/trial_000"] == list(range(0, 24))
+    assert window_needs(plain)["cube_a/trial_000"] == list(range(3, 24))
+    with pytest.raises(UserError, match="--lead-in"):
+        build_dataset(data, tmp_path / "bad", seq_len=13, lead_in=13)
+
+
+def test_lead_in_leaves_out_slip_windows_from_before_the_recording_shows_the_slip(tmp_path):
+    data = tmp_path / "data"
+    track = [0.0, 0.0, 0.5, 1.2] + [2.0] * 17              # image track from the first lift frame (frame 12)
+    for obj, cat in (("cube", "prism"), ("ball", "sphere"), ("can", "cylinder")):
+        make_trial(data, obj, 0, 0, pre=12, category=cat,
+                   extra_meta={"evidence": {"label": 0, "image_track_mm": track, "image_reliable": True}})
+        make_trial(data, obj, 1, 1, pre=12, category=cat)
+        make_trial(data, obj, 2, 0, pre=12, category=cat)  # no track: keeps every window
+    ds = build_dataset(data, tmp_path / "ds", seq_len=13, test_objects="cube", val_objects="ball", lead_in=12)
+    ends = lambda rel: sorted(w["start"] + 12 for w in ds.windows() if w["trial"] == rel)  # noqa: E731
+    assert ends("cube/trial_000") == list(range(15, 33))    # 1.2 mm at lift frame 3 = frame 15
+    assert ends("cube/trial_001") == ends("cube/trial_002") == list(range(12, 33))
+    rows = {t["path"]: t for t in ds.trials()}
+    assert rows["cube/trial_000"]["slip_visible_frame"] == 15 and rows["cube/trial_002"]["slip_visible_frame"] is None
+    strict = build_dataset(data, tmp_path / "ds2", seq_len=13, test_objects="cube", val_objects="ball", lead_in=12,
+                           slip_visible_mm=0.4)
+    assert min(w["start"] + 12 for w in strict.windows() if w["trial"] == "cube/trial_000") == 14

@@ -30,6 +30,11 @@ def register(sub) -> None:
     m.add_argument("--monitor-failure", choices=("continue", "stop"), default="continue",
                    help="if the monitor fails mid-collection: carry on without it, or end the collection")
     m.add_argument("--monitor-mode", choices=("fp32", "bf16", "fastest"), default="fastest")
+    m.add_argument("--monitor-isolation", choices=("process", "thread"), default="process",
+                   help="run the model in its own process (default: its backbone then computes outside the "
+                        "recorder's interpreter lock) or in a thread of this one")
+    m.add_argument("--monitor-threads", type=int, default=None,
+                   help="torch / ONNX Runtime threads of the monitor (default: torch's choice)")
     p.set_defaults(handler=run)
 
 
@@ -57,7 +62,8 @@ def print_summary(summary: dict) -> None:
 def _slip_reflex(args, clock):
     from rig.monitor.engine import MonitorWorker
     from rig.monitor.reflex import SlipReflex
-    worker = MonitorWorker(args.monitor, clock=clock, on_failure=args.monitor_failure, mode=args.monitor_mode)
+    worker = MonitorWorker(args.monitor, clock=clock, on_failure=args.monitor_failure, mode=args.monitor_mode,
+                           isolation=args.monitor_isolation, threads=args.monitor_threads)
     return SlipReflex(worker, on_slip=args.on_slip, regrasp_step_mm=args.regrasp_step_mm,
                       max_regrasps=args.max_regrasps)
 

@@ -21,6 +21,12 @@ def register(sub) -> None:
     b.add_argument("--val-frac", type=float, default=0.15, help="fraction of objects for validation (0.15)")
     b.add_argument("--seed", type=int, default=0, help="seed of the fraction split")
     b.add_argument("--sensors", type=int, choices=(1, 2), default=2, help="tactile sensors to use (2 or 1)")
+    b.add_argument("--lead-in", type=int, default=0, metavar="N",
+                   help="windows may start N frames before the lift (default 0, the paper's windows); "
+                        "seq-len - 1 gives a window ending at every lift frame, for a live monitor model")
+    b.add_argument("--slip-visible-mm", type=float, default=1.0, metavar="MM",
+                   help="with --lead-in: a slip trial's windows count from the frame whose evidence image track "
+                        "shows this much slip (default 1.0 mm); earlier ones are left out")
     b.set_defaults(handler=_build)
     i = dsub.add_parser("info", help="counts per split, label balance per object and per category")
     i.add_argument("--dataset", required=True)
@@ -32,7 +38,8 @@ def _build(args: argparse.Namespace) -> int:
     ds = build_dataset(args.data, args.out, seq_len=args.seq_len, label=args.label,
                        drop_flagged=args.drop_flagged, test_objects=args.test_objects,
                        val_objects=args.val_objects, test_frac=args.test_frac, val_frac=args.val_frac,
-                       seed=args.seed, sensors=args.sensors)
+                       seed=args.seed, sensors=args.sensors, lead_in=args.lead_in,
+                       slip_visible_mm=args.slip_visible_mm)
     s = ds.summary()["splits"]
     print(f"wrote {ds.root / 'manifest.json'}: " + ", ".join(
         f"{k} {v['objects']} objects / {v['windows']} windows" for k, v in s.items()))
@@ -47,7 +54,7 @@ def _info(args: argparse.Namespace) -> int:
     from rig.datasets import load_dataset
     ds = load_dataset(args.dataset)
     m, s = ds.manifest, ds.summary()
-    print(f"dataset {ds.root}: data {m['data']}, seq_len {m['seq_len']}, labels from {m['label_source']}, "
+    print(f"dataset {ds.root}: data {m['data']}, seq_len {m['seq_len']}, lead-in {m.get('lead_in', 0)}, labels from {m['label_source']}, "
           f"tactile {m['tactile']['kind']} x{len(ds.sensors)} ({m['tactile'].get('name', '')})")
     print(f"{'split':<6} {'objects':>7} {'trials':>7} {'windows':>8} {'stable':>7} {'slip':>6}")
     for name, v in s["splits"].items():

@@ -16,6 +16,8 @@ def register(sub) -> None:
     p.add_argument("--mode", default="fastest", choices=("fp32", "bf16", "fastest"),
                    help="backbone speed mode (default fastest: measured at start-up; fp32 is the reference)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    p.add_argument("--isolation", choices=("process", "thread"), default="process",
+                   help="run the model in its own process (default) or in a thread beside the rig's")
     p.add_argument("--threshold", type=float, default=None, help="p(slip) threshold (default: the run's, or 0.5)")
     p.add_argument("--confirm", type=int, default=1, help="consecutive frames above the threshold for a decision")
     p.add_argument("--backbone-weights", default=None, help="override the backbone weights file the run names")
@@ -31,9 +33,14 @@ def run(args: argparse.Namespace) -> int:
     if args.seconds is not None and not args.seconds > 0:
         raise UserError("--seconds must be > 0")
     cfg = load_cfg_from_args(args)
-    monitor = StreamingMonitor(args.model, mode=args.mode, threads=args.threads, threshold=args.threshold,
-                               confirm=args.confirm, backbone_weights=args.backbone_weights)
-    if monitor.parts.pretrained is False:
+    kwargs = dict(mode=args.mode, threads=args.threads, threshold=args.threshold, confirm=args.confirm,
+                  backbone_weights=args.backbone_weights)
+    if args.isolation == "process":
+        from rig.monitor.process import MonitorProcess
+        monitor = MonitorProcess(args.model, **kwargs)
+    else:
+        monitor = StreamingMonitor(args.model, **kwargs)
+    if monitor.pretrained is False:
         print("note: the run's backbone is randomly initialised: p(slip) reflects no ImageNet features")
     video = MonitorVideo(args.video, cfg["camera"]["fps"], monitor.threshold) if args.video else None
     spec = resolve_object_spec(args, cfg, required=False) if args.mock else None

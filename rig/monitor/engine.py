@@ -48,6 +48,7 @@ from rig.errors import UserError
 MODES = ("fp32", "bf16", "fastest")
 WARMUPS = ("none", "pad")
 FAILURE_POLICIES = ("continue", "stop")
+ISOLATIONS = ("thread", "process")      # where MonitorWorker runs the StreamingMonitor
 DEFAULT_THRESHOLD = 0.5
 DEFAULT_SEQ_LEN = 13
 SLIP_CLASS = 0
@@ -347,6 +348,13 @@ class StreamingMonitor:
         name, fn, _ = min(timed, key=lambda c: c[2])
         self.backend, self._run_backbone = name, fn
 
+    isolation = "thread"          # runs wherever it is called (rig.monitor.process runs one in a child)
+
+    @property
+    def pretrained(self) -> bool | None:
+        """Whether the backbone carries real (ImageNet) weights; None when the run does not say."""
+        return self.parts.pretrained
+
     @property
     def description(self) -> str:
         bb = getattr(self.parts.backbone, "name", type(self.parts.backbone).__name__) if self.uses_visual else "-"
@@ -527,6 +535,9 @@ class MonitorWorker:
     submitted: detected from gaps in the frame index). Skipped frames are filled into the window by holding the
     last inputs (StreamingMonitor.hold), so the window keeps the camera's time axis.
 
+    isolation="process" runs the StreamingMonitor in a child process (rig.monitor.process.MonitorProcess): the
+    worker thread then only ships frames and waits, so the backbone computes outside this process's GIL.
+
     Failures never reach the producer: a model that cannot be loaded is a MonitorError at construction with
     on_failure="stop", or a worker that starts `failed` (and ignores frames) with on_failure="continue"; an
     exception during inference marks the worker failed, stores the one-line `error`, and ends its thread.
@@ -536,9 +547,11 @@ class MonitorWorker:
 
     def __init__(self, source, *, clock=None, queue_size: int = 2, on_failure: str = "continue",
                  on_record: Callable[[FrameRecord], None] | None = None, max_records: int = 100_000,
-                 **monitor_kwargs):
+                 isolation: str = "thread", **monitor_kwargs):
         if on_failure not in FAILURE_POLICIES:
             raise MonitorError(f"monitor failure policy {on_failure!r}: choose one of {', '.join(FAILURE_POLICIES)}")
+        if isolation not in ISOLATIONS:
+            raise MonitorError(f"monitor isolation {isolation!r}: choose one of {', '.join(ISOLATIONS)}")
         self.on_failure = on_failure
         self.clock = clock
         self.queue = DropOldestQueue(queue_size)
@@ -557,8 +570,13 @@ class MonitorWorker:
         self._gen = 0                # trial generation the worker is in
         self._gen_wanted = 0         # trial generation the producer started last
         try:
-            self.monitor = source if isinstance(source, StreamingMonitor) else StreamingMonitor(source,
-                                                                                                  **monitor_kwargs)
+            if isinstance(source, StreamingMonitor) or hasattr(source, "push"):
+                self.monitor = source                # a StreamingMonitor or a MonitorProcess, built by the caller
+            elif isolation == "process":
+                from rig.monitor.process import MonitorProcess
+                self.monitor = MonitorProcess(source, **monitor_kwargs)
+            else:
+                self.monitor = StreamingMonitor(source, **monitor_kwargs)
         except MonitorError as err:
             if on_failure == "stop":
                 raise
@@ -598,6 +616,9 @@ class MonitorWorker:
         if self._thread is not None:
             self._thread.join(timeout=timeout_s)
             self._thread = None
+        close = getattr(self.monitor, "close", None)
+        if close is not None:
+            close()                                  # a monitor process: end the child too
 
     def __enter__(self) -> "MonitorWorker":
         return self.start()

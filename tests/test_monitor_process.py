@@ -1,0 +1,87 @@
+"""The monitor in its own process: the same answers as in a thread, clear failures, a child that always ends."""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from rig.models import build_model, model_spec
+from rig.models.checkpoint import save_checkpoint
+from rig.monitor.engine import MonitorError, MonitorWorker, StreamingMonitor
+from rig.monitor.process import MonitorProcess
+
+
+def _run(tmp_path, seq_len=3):
+    """A run folder: random cnn-mstcn heads over a random ResNet18 (tactile + visual)."""
+    model = build_model(model_spec("cnn-mstcn", "both", visual_dim=512)).eval()
+    run = tmp_path / "run"
+    run.mkdir()
+    save_checkpoint(run / "checkpoint.pt", model, model.spec, extra={})
+    (run / "config.json").write_text(json.dumps({"seq_len": seq_len, "backbone": {"name": "resnet18",
+                                                                                   "weights": None}}))
+    return run
+
+
+def _frames(n, seed=0):
+    rng = np.random.default_rng(seed)
+    images = rng.integers(0, 256, size=(n, 48, 64, 3), dtype=np.uint8)
+    base = rng.normal([32800, 32800, 37400], 300, size=(2, 4, 4, 3))
+    raw = (base[None] + rng.normal(0, 800, size=(n, 2, 4, 4, 3))).clip(0, 65535).astype(np.uint16)
+    return images, raw, base
+
+
+def test_process_monitor_equals_the_in_thread_monitor_and_ends(tmp_path):
+    run = _run(tmp_path)
+    images, raw, base = _frames(6)
+    local = StreamingMonitor(run, mode="fp32", threads=1)
+    remote = MonitorProcess(run, mode="fp32", threads=1)
+    try:
+        assert remote.seq_len == 3 and remote.threshold == local.threshold and remote.pretrained is False
+        assert "own process" in remote.description and remote.backend == local.backend
+        for mon in (local, remote):
+            mon.reset(base)
+        got = [remote.push(images[i], raw[i]) for i in range(4)]
+        want = [local.push(images[i], raw[i]) for i in range(4)]
+        remote.hold(2)
+        local.hold(2)
+        got.append(remote.push(images[5], raw[5]))
+        want.append(local.push(images[5], raw[5]))
+        assert [g.p_slip is None for g in got] == [w.p_slip is None for w in want] == [True, True] + [False] * 3
+        np.testing.assert_allclose([g.p_slip for g in got[2:]], [w.p_slip for w in want[2:]], atol=1e-6)
+        assert [g.frames_seen for g in got] == [w.frames_seen for w in want]
+        # An exception inside inference comes back as one line; the child keeps serving.
+        with pytest.raises(RuntimeError, match="Error"):
+            remote.push(images[0], raw[0][:1])
+        assert remote.alive
+    finally:
+        remote.close()
+    assert not remote.alive
+    with pytest.raises(RuntimeError, match="monitor process"):
+        remote.push(images[0], raw[0])
+
+
+def test_worker_in_process_isolation_records_frames_and_reports_a_bad_run(tmp_path):
+    run = _run(tmp_path, seq_len=2)
+    images, raw, base = _frames(8, seed=1)
+    worker = MonitorWorker(run, isolation="process", mode="fp32", threads=1).start()
+    try:
+        worker.new_trial(base)
+        for i in range(8):
+            worker.submit(i, time.monotonic(), images[i], raw[i])
+            time.sleep(0.05)
+        assert worker.wait_idle(20.0)
+        recs = worker.snapshot()
+        assert recs and recs[-1].frame == 7 and recs[-1].p_slip is not None
+        assert len(recs) + worker.trial_skipped == 8
+    finally:
+        worker.stop()
+    assert not worker.monitor.alive
+    # A missing run: the child's one-line error, under either policy.
+    bad = MonitorWorker(tmp_path / "nope", isolation="process", on_failure="continue")
+    assert bad.failed and "not found" in bad.error
+    with pytest.raises(MonitorError, match="not found"):
+        MonitorWorker(tmp_path / "nope", isolation="process", on_failure="stop")
+    with pytest.raises(MonitorError, match="isolation"):
+        MonitorWorker(run, isolation="gpu")
