@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from rig.datasets import build_dataset
+from rig.datasets import build_dataset, load_dataset
 from rig.errors import UserError
 from rig.evaluate import compare_runs, compute_metrics, evaluate_run, format_table
 from rig.train import TrainConfig, bench_epoch_times, read_curve, resolve_backbone, train
@@ -163,3 +163,23 @@ def test_torchrun_two_cpu_processes(tmp_path):
     from rig.models.checkpoint import load_checkpoint
     model, spec, extra = load_checkpoint(out / "checkpoint.pt")
     assert spec["visual_dim"] == 512 and extra["epoch"] in (1, 2)
+
+
+def test_lead_in_dataset_trains_and_times_decisions_over_every_lift_window(tmp_path, monkeypatch):
+    """Training leaves out slip windows from before the slip shows; the decision timing still scores them."""
+    track = [0.0, 0.0, 1.5] + [3.0] * 10
+    data = make_data(tmp_path / "data", trials_per_label=1, n_valid=13, pre=12, post=0,
+                     extra_meta={"evidence": {"label": 0, "image_track_mm": track, "image_reliable": True}})
+    assert run_cli(["dataset", "build", "--data", str(data), "--out", str(tmp_path / "ds"), "--lead-in", "12",
+                    "--test-objects", "cube_a,ball_a", "--val-objects", "can_a"], monkeypatch) == 0
+    ds = load_dataset(tmp_path / "ds")
+    first_valid, seq_len = 12, 13
+    slip_lift_frames = {w["start"] + seq_len - 1 - first_valid for w in ds.windows("test") if w["label"] == 0}
+    assert min(slip_lift_frames) == 2                           # lift frames 0 and 1 left out of the data
+    assert run_cli(["train", "--dataset", str(tmp_path / "ds"), "--out", str(tmp_path / "run"), "--epochs", "2",
+                    "--modality", "tactile", "--no-progress"], monkeypatch) == 0
+    m = evaluate_run(tmp_path / "run", tmp_path / "ds", progress=False)
+    t = m["decision_timing"]
+    assert t["slip_trials"] == 2 and t["stable_trials"] == 2
+    assert all(e["first_window_end"] == 0 for e in t["trials"])  # every trial scored from its first lift frame
+    assert m["n"] == len(ds.windows("test"))                    # the metrics stay on the dataset's windows
