@@ -160,3 +160,26 @@ def test_bad_input_is_one_line_and_leaves_nothing(tmp_path, capsys, args, needle
     assert code == 2
     assert len(err) == 1 and needle in err[0], err
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+def test_collect_with_the_monitor_in_its_own_process(tmp_path, capsys):
+    """`rig collect --monitor RUN`: the model runs in a child process, monitor.csv lands beside every trial."""
+    from rig.models import build_model, model_spec
+    from rig.models.checkpoint import save_checkpoint
+    run = tmp_path / "run"
+    run.mkdir()
+    model = build_model(model_spec("cnn-mstcn", "tactile", visual_dim=None)).eval()
+    save_checkpoint(run / "checkpoint.pt", model, model.spec, extra={})
+    (run / "config.json").write_text(json.dumps({"seq_len": 4}))
+    name = "can"
+    _registry(tmp_path / "d", name, load_catalog()[name].critical_opening_mm())
+    assert rig("collect", "--mock", "--sim-speed", "max", "--quiet", "--object", name, "--data", tmp_path / "d",
+               "--trials", 2, "--monitor", run, "--monitor-isolation", "process", "--monitor-threads", 1) == 0
+    out = capsys.readouterr().out
+    assert "monitor:" in out
+    trials = list_trials(tmp_path / "d")
+    assert len(trials) >= 2
+    for t in trials:
+        rows = (t.path / "monitor.csv").read_text().splitlines()
+        assert rows[0].startswith("frame,") and len(rows) > 10
+        assert "own process" in t.meta["monitor"]["model"] and not t.meta["monitor"]["failed"]
