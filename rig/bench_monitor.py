@@ -18,6 +18,7 @@ Timings use the simulated rig at real-time speed, since latency is only meaningf
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import platform
 import shutil
@@ -80,9 +81,9 @@ def _random_parts(backbone_name: str, seq_len: int = 13):
     from rig.models import build_model, model_spec
     from rig.models.backbones import build_backbone
     from rig.monitor.engine import MonitorParts, TactileInput
-    backbone = build_backbone(backbone_name, None)
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(0)
+        torch.manual_seed(0)                 # the same parts wherever they are built (a monitor process too)
+        backbone = build_backbone(backbone_name, None)
         model = build_model(model_spec("cnn-mstcn", "both", visual_dim=backbone.feature_dim)).eval()
     return MonitorParts(model, model.spec, backbone, TactileInput([0, 1]), seq_len=seq_len,
                         source=f"random cnn-mstcn + random {backbone_name}", pretrained=False)
@@ -96,9 +97,11 @@ def _widths(spec, cfg: dict) -> list[float]:
 
 
 def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, threads: int | None,
-               label: str, keep_frames: bool = False, isolation: str = "process") -> tuple[BenchRow, list]:
+               label: str, keep_frames: bool = False, isolation: str = "process",
+               source=None) -> tuple[BenchRow, list]:
     """Grasp-lift trials for `seconds` of recording with the monitor attached; returns the row and, with
-    keep_frames, the committed trial folders (for the accuracy replay)."""
+    keep_frames, the committed trial folders (for the accuracy replay). `source`: how the monitor process
+    builds the same parts (a run folder or a factory; rig.monitor.process)."""
     from protocols.grasp_lift import run_grasp_lift
     from protocols.hooks import Hooks, combine
     from rig.monitor.engine import MonitorWorker, StreamingMonitor
@@ -112,7 +115,7 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
 
     if isolation == "process":
         from rig.monitor.process import MonitorProcess
-        monitor = MonitorProcess(parts, mode=mode, threads=threads)
+        monitor = MonitorProcess(source, mode=mode, threads=threads)
     else:
         monitor = StreamingMonitor(parts, mode=mode, threads=threads)
     worker = MonitorWorker(monitor, clock=rig.devices.clock, on_failure="stop")
@@ -229,11 +232,12 @@ def write_doc(lines: list[str], path: Path = DOC_PATH) -> Path:
 
 def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | None = None,
               config: str | None = None, backbones=BENCH_BACKBONES, modes=BENCH_MODES, doc: Path | None = DOC_PATH,
-              out=None, isolations=("process",)) -> list[BenchRow]:
+              out=None, isolations=("process",), object_name: str | None = None) -> list[BenchRow]:
     import torch
 
     from rig.build import build_rig
     from rig.config import load_config
+    from rig.errors import UserError
     from rig.monitor.engine import load_run
 
     out = out or sys.stdout
@@ -242,9 +246,11 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
         parts_by_bb = {}
         run_parts = load_run(model)
         parts_by_bb[getattr(run_parts.backbone, "name", "-")] = run_parts
+        sources = {name: str(model) for name in parts_by_bb}
         model_note = f"trained run {model} ({run_parts.spec.get('arch')}/{run_parts.spec.get('modality')})"
     else:
         parts_by_bb = {name: _random_parts(name) for name in backbones}
+        sources = {name: functools.partial(_random_parts, name) for name in backbones}
         model_note = ("RANDOMLY INITIALISED cnn-mstcn heads and backbones (no --model given): timings are real, "
                       "p(slip) values and the accuracy comparison are not meaningful")
     rows: list[BenchRow] = []
@@ -253,7 +259,15 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
     t0 = time.monotonic()
     kept: dict[str, list] = {}
     try:
-        with build_rig(cfg, mock=True, sim_speed=1.0) as rig:
+        spec = None
+        if object_name is not None:
+            from mock.catalog import load_catalog
+            catalog = load_catalog()
+            if object_name not in catalog:
+                raise UserError(f"--object {object_name}: not in the simulated catalog (e.g. {next(iter(catalog))})")
+            spec = catalog[object_name]
+        with build_rig(cfg, mock=True, sim_speed=1.0, object_spec=spec) as rig:
+            object_used = rig.sim.world.obj.name
             rig.devices.arm.enable()
             for bb, parts in parts_by_bb.items():
                 for isolation in isolations:
@@ -261,7 +275,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
                         print(f"bench monitor: {bb} {mode} ({isolation}): {seconds:g} s of recording ...", file=out,
                               flush=True)
                         row, trials = run_config(rig, cfg, parts, mode, seconds, scratch, threads,
-                                                 f"{bb}-{mode}-{isolation}", isolation=isolation,
+                                                 f"{bb}-{mode}-{isolation}", isolation=isolation, source=sources[bb],
                                                  keep_frames=(mode == modes[0] and isolation == isolations[0]))
                         kept.setdefault(bb, []).extend(trials)
                         rows.append(row)
@@ -277,7 +291,8 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
              f"Machine: {cpu_model()}, {os.cpu_count()} cores; torch {torch.__version__}, "
              f"{torch.get_num_threads()} threads; native bf16: {_bf16()}.",
              f"Model: {model_note}.",
-             f"Simulated rig at real-time speed, camera {cfg['camera']['fps']} Hz, grasp-lift trials recorded to "
+             f"Simulated rig at real-time speed, object {object_used}, camera {cfg['camera']['fps']} Hz, "
+             f"grasp-lift trials recorded to "
              f"JPEG while the monitor runs ({seconds:g} s of recording per row; bench took "
              f"{time.monotonic() - t0:.0f} s).", "",
              *format_table(rows), ""]
@@ -318,6 +333,7 @@ def register_bench(sub) -> None:
                         "of the recorder's process, or both (one row each)")
     p.add_argument("--backbones", default=",".join(BENCH_BACKBONES),
                    help="comma-separated backbones without --model (default resnet18,resnet34)")
+    p.add_argument("--object", default=None, help="simulated catalog object to grasp (default: the first)")
     p.add_argument("--no-doc", action="store_true", help="do not write docs/BENCHMARKS.md")
     p.set_defaults(handler=_handler)
 
@@ -332,5 +348,6 @@ def _handler(args: argparse.Namespace) -> int:
     if unknown:
         raise UserError(f"--backbones: unknown {', '.join(unknown)} (resnet18, resnet34, efficientnet_lite0)")
     run_bench(seconds=args.seconds, model=args.model, threads=args.threads, config=args.config,
-              doc=None if args.no_doc else DOC_PATH, isolations=isolations, backbones=backbones)
+              doc=None if args.no_doc else DOC_PATH, isolations=isolations, backbones=backbones,
+              object_name=args.object)
     return 0

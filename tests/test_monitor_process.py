@@ -85,3 +85,22 @@ def test_worker_in_process_isolation_records_frames_and_reports_a_bad_run(tmp_pa
         MonitorWorker(tmp_path / "nope", isolation="process", on_failure="stop")
     with pytest.raises(MonitorError, match="isolation"):
         MonitorWorker(run, isolation="gpu")
+
+
+def test_a_parts_factory_is_built_in_the_child():
+    """MonitorParts do not pickle (weight-normed layers); a factory builds the same parts in the child."""
+    import functools
+
+    from rig.bench_monitor import _random_parts
+    images, raw, base = _frames(14, seed=2)
+    factory = functools.partial(_random_parts, "resnet18", seq_len=13)
+    local = StreamingMonitor(factory(), mode="fp32", threads=1)
+    remote = MonitorProcess(factory, mode="fp32", threads=1)
+    try:
+        local.reset(base)
+        remote.reset(base)
+        for i in range(13):
+            a, b = local.push(images[i], raw[i]), remote.push(images[i], raw[i])
+        assert a.p_slip is not None and b.p_slip == pytest.approx(a.p_slip, abs=1e-6)
+    finally:
+        remote.close()

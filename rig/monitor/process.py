@@ -37,6 +37,8 @@ def _child(conn, source, kwargs: dict) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from rig.monitor.engine import StreamingMonitor
     try:
+        if callable(source):
+            source = source()                # a factory of MonitorParts, called here (module docstring)
         mon = StreamingMonitor(source, **kwargs)
     except Exception as err:             # reported to the parent, which raises it as a MonitorError
         conn.send(("error", str(err) if isinstance(err, MonitorError) else _one_line(err)))
@@ -68,7 +70,9 @@ def _child(conn, source, kwargs: dict) -> None:
 class MonitorProcess:
     """A StreamingMonitor running in a spawned child process (module docstring).
 
-    source and kwargs: as for StreamingMonitor (a run folder, or picklable MonitorParts). Raises MonitorError
+    source: a run folder, or a picklable zero-argument factory (a module-level function, or a functools.partial
+    of one) that returns MonitorParts in the child; MonitorParts themselves do not pickle (weight-normed layers
+    refuse), so they are built where they run. kwargs: as for StreamingMonitor. Raises MonitorError
     with the child's message when the model cannot be loaded, and when the child does not start in time."""
 
     isolation = "process"
