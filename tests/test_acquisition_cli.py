@@ -182,4 +182,4 @@ def test_collect_with_the_monitor_in_its_own_process(tmp_path, capsys):
     for t in trials:
         rows = (t.path / "monitor.csv").read_text().splitlines()
         assert rows[0].startswith("frame,") and len(rows) > 10
-        assert "own process" in t.meta["monitor"]["model"] and not t.meta["monitor"]["failed"]
+        assert t.meta["monitor"]["isolation"] == "process" and not t.meta["monitor"]["failed"]

@@ -348,7 +348,7 @@ class StreamingMonitor:
         name, fn, _ = min(timed, key=lambda c: c[2])
         self.backend, self._run_backbone = name, fn
 
-    isolation = "thread"          # runs wherever it is called (rig.monitor.process runs one in a child)
+    isolation = "thread"          # runs in the caller's process (rig.monitor.process: "process")
 
     @property
     def pretrained(self) -> bool | None:
@@ -721,7 +721,8 @@ class MonitorWorker:
                 "first_slip_frame": None if first_slip is None else first_slip.frame,
                 "first_slip_t": None if first_slip is None else first_slip.t_capture,
                 "failed": self.failed, "error": self.error,
-                "model": None if self.monitor is None else self.monitor.description}
+                "model": None if self.monitor is None else self.monitor.description,
+                "isolation": None if self.monitor is None else self.monitor.isolation}
 
 
 def _pct(values: list[float], q: float) -> float | None:
