@@ -12,21 +12,14 @@ import threading
 import time
 from pathlib import Path
 
-from rig.bench_monitor import DOC_PATH, write_section
+from rig.bench_monitor import DOC_PATH, cpu_model, write_section
 
 ACQ_START, ACQ_END = "<!-- bench:acquisition -->", "<!-- /bench:acquisition -->"
 LEARN_START, LEARN_END = "<!-- bench:learning -->", "<!-- /bench:learning -->"
 
 
 def machine_line() -> str:
-    model = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    model = cpu_model()
     return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
