@@ -174,7 +174,8 @@ def test_collect_with_the_monitor_in_its_own_process(tmp_path, capsys):
     name = "can"
     _registry(tmp_path / "d", name, load_catalog()[name].critical_opening_mm())
     assert rig("collect", "--mock", "--sim-speed", "max", "--quiet", "--object", name, "--data", tmp_path / "d",
-               "--trials", 2, "--monitor", run, "--monitor-isolation", "process", "--monitor-threads", 1) == 0
+               "--trials", 2, "--monitor", run, "--monitor-isolation", "process", "--monitor-threads", 1,
+               "--monitor-threshold", 0.9, "--monitor-confirm", 2) == 0
     out = capsys.readouterr().out
     assert "monitor:" in out
     trials = list_trials(tmp_path / "d")
@@ -183,3 +184,4 @@ def test_collect_with_the_monitor_in_its_own_process(tmp_path, capsys):
         rows = (t.path / "monitor.csv").read_text().splitlines()
         assert rows[0].startswith("frame,") and len(rows) > 10
         assert t.meta["monitor"]["isolation"] == "process" and not t.meta["monitor"]["failed"]
+        assert "slip if p>=0.9 x2" in t.meta["monitor"]["model"]

@@ -33,6 +33,10 @@ def register(sub) -> None:
     m.add_argument("--monitor-isolation", choices=("process", "thread"), default="process",
                    help="run the model in its own process (default: its backbone then computes outside the "
                         "recorder's interpreter lock) or in a thread of this one")
+    m.add_argument("--monitor-threshold", type=float, default=None,
+                   help="p(slip) at which the monitor decides slip (default: the run's, else 0.5)")
+    m.add_argument("--monitor-confirm", type=int, default=1,
+                   help="consecutive frames at or above the threshold before a slip decision (default 1)")
     m.add_argument("--monitor-threads", type=int, default=None,
                    help="torch / ONNX Runtime threads of the monitor (default: torch's choice)")
     p.set_defaults(handler=run)
@@ -63,7 +67,8 @@ def _slip_reflex(args, clock):
     from rig.monitor.engine import MonitorWorker
     from rig.monitor.reflex import SlipReflex
     worker = MonitorWorker(args.monitor, clock=clock, on_failure=args.monitor_failure, mode=args.monitor_mode,
-                           isolation=args.monitor_isolation, threads=args.monitor_threads)
+                           isolation=args.monitor_isolation, threads=args.monitor_threads,
+                           threshold=args.monitor_threshold, confirm=args.monitor_confirm)
     return SlipReflex(worker, on_slip=args.on_slip, regrasp_step_mm=args.regrasp_step_mm,
                       max_regrasps=args.max_regrasps)
 
