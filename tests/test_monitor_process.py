@@ -104,3 +104,10 @@ def test_a_parts_factory_is_built_in_the_child():
         assert a.p_slip is not None and b.p_slip == pytest.approx(a.p_slip, abs=1e-6)
     finally:
         remote.close()
+
+
+def test_a_source_that_cannot_reach_the_child_is_a_clear_error():
+    from rig.bench_monitor import _random_parts
+    parts = _random_parts("resnet18", seq_len=2)             # weight-normed layers: refuses to pickle
+    with pytest.raises(MonitorError, match="cannot start the monitor process"):
+        MonitorProcess(parts)

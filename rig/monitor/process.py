@@ -86,8 +86,14 @@ class MonitorProcess:
         self.last_child_compute_ms: float | None = None
         self._proc = ctx.Process(target=_child, args=(child_conn, source, kwargs), name="rig-slip-monitor",
                                  daemon=True)
-        self._proc.start()
-        child_conn.close()
+        try:
+            self._proc.start()
+        except Exception as err:             # e.g. a source that does not pickle
+            self._conn.close()
+            raise MonitorError(f"cannot start the monitor process ({_one_line(err)}); pass a run folder or a "
+                               f"module-level factory") from None
+        finally:
+            child_conn.close()
         try:
             msg = self._receive(start_timeout_s, "start")
         except MonitorError:
