@@ -44,6 +44,13 @@ class Rig:
         self.clock.stop()
 
 
+def settled_mm(r: Rig) -> float:
+    """The opening once the fingers have stopped: set_gripper_mm returns as soon as they are within one SDK
+    unit of the target (0.1-0.15 mm), and at unlimited simulation speed a poll can catch that last unit."""
+    r.clock.sleep(0.2)
+    return r.arm.gripper_mm()
+
+
 @pytest.fixture
 def rig():
     r = Rig()
@@ -300,7 +307,7 @@ def test_gripper_closing_on_the_object_stalls_where_the_physics_says(rig):
 
 def test_gripper_without_object_reaches_the_commanded_opening(rig):
     rig.arm.set_gripper_mm(20.0)
-    assert rig.arm.gripper_mm() == pytest.approx(20.0, abs=0.06)
+    assert settled_mm(rig) == pytest.approx(20.0, abs=0.06)
     assert rig.world.snapshot().gripper_mm == pytest.approx(20.0, abs=0.06)
 
 
@@ -310,9 +317,9 @@ def test_gripper_goes_through_the_calibration_table():
         r.arm.connect()
         r.arm.enable()
         r.arm.set_gripper_mm(40.0)
+        assert settled_mm(r) == pytest.approx(40.0, abs=0.06)
         # The simulated fingers are linear (850 = 86 mm): position 425 is 43 mm physically.
         assert r.world.snapshot().gripper_mm == pytest.approx(43.0, abs=0.06)
-        assert r.arm.gripper_mm() == pytest.approx(40.0, abs=0.06)
     finally:
         r.close()
 
@@ -382,7 +389,7 @@ def test_gripper_fault_is_typed_despite_the_bare_int_quirk(rig):
     rig.arm.enable()                                                  # cleans and re-enables the gripper
     rig.arm.check_fault()
     rig.arm.set_gripper_mm(30.0)
-    assert rig.arm.gripper_mm() == pytest.approx(30.0, abs=0.06)
+    assert settled_mm(rig) == pytest.approx(30.0, abs=0.06)
 
 
 def test_gripper_comm_error_is_typed(rig):
