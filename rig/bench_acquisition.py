@@ -106,7 +106,7 @@ def bench_learning(dataset: str | Path, backbone: str = "resnet18", weights: str
 def _acq_handler(args) -> int:
     r = bench_acquisition(args.object, args.trials, scratch=args.scratch)
     if not args.no_doc:
-        lines = ["## Acquisition (simulated rig)", "", f"Machine: {machine_line()}. Command: `rig bench acquisition`.",
+        lines = ["### `rig bench acquisition`", "", f"Machine: {machine_line()}. Command: `rig bench acquisition`.",
                  "", "| what | figure |", "| --- | --- |",
                  f"| calibration of {r['object']} at max sim speed | {r['calibration_wall_s']} s wall |",
                  f"| {r['trials']}-trial collection at max sim speed | {r['collection_wall_s']} s wall "
@@ -123,7 +123,7 @@ def _learn_handler(args) -> int:
     r = bench_learning(args.dataset, args.backbone, args.backbone_weights)
     if not args.no_doc:
         from rig.train import format_bench
-        lines = ["## Learning", "", f"Machine: {machine_line()}. Command: `rig bench learning --dataset DATASET "
+        lines = ["### `rig bench learning`", "", f"Machine: {machine_line()}. Command: `rig bench learning --dataset DATASET "
                  f"--backbone {args.backbone}`.", "", "```", format_bench(r), "```"]
         print(f"wrote {write_section(LEARN_START, LEARN_END, lines)}")
     return 0
