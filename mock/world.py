@@ -345,9 +345,9 @@ class World:
                                              between=between, stalled=stalled)
 
     def _update_truth(self, t, in_contact, vf, pad_z, rel, slipping, slip_speed) -> None:
-        """The grasp episode runs from the closing command to the release, contact or not: the lift's top is the highest pad position in it, and the object's
-        displacement relative to the fingers there decides `slipped` (a grasp that never touched the object
-        left it behind: a slip too)."""
+        """The grasp episode runs from the closing command to the release, contact or not: the lift's top is the
+        highest pad position in it, and the object's displacement relative to the fingers there decides
+        `slipped` (a grasp that never touched the object left it behind: a slip too)."""
         tr = self._truth
         # A closing command opens an episode (unless a lift is already under way: a regrasp closes further
         # mid-lift); an opening command ends it.

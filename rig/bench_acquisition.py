@@ -123,7 +123,8 @@ def _learn_handler(args) -> int:
     r = bench_learning(args.dataset, args.backbone, args.backbone_weights)
     if not args.no_doc:
         from rig.train import format_bench
-        lines = ["### `rig bench learning`", "", f"Machine: {machine_line()}. Command: `rig bench learning --dataset DATASET "
+        lines = ["### `rig bench learning`", "",
+                 f"Machine: {machine_line()}. Command: `rig bench learning --dataset DATASET "
                  f"--backbone {args.backbone}`.", "", "```", format_bench(r), "```"]
         print(f"wrote {write_section(LEARN_START, LEARN_END, lines)}")
     return 0

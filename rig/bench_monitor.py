@@ -100,11 +100,11 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
                label: str, keep_frames: bool = False, isolation: str = "process",
                source=None) -> tuple[BenchRow, list]:
     """Grasp-lift trials for `seconds` of recording with the monitor attached; returns the row and, with
-    keep_frames, the committed trial folders (for the accuracy replay). `source`: how the monitor process
-    builds the same parts (a run folder or a factory; rig.monitor.process)."""
+    keep_frames, the committed trial folders (for the accuracy replay). `source`: how the monitor builds the
+    same parts as `parts`, here or in its own process (a run folder or a factory; rig.monitor.process)."""
     from protocols.grasp_lift import run_grasp_lift
     from protocols.hooks import Hooks, combine
-    from rig.monitor.engine import MonitorWorker, StreamingMonitor
+    from rig.monitor.engine import MonitorWorker, open_monitor
     from rig.monitor.reflex import SlipReflex
 
     class _Place(Hooks):
@@ -113,11 +113,7 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
         def place_object(self, object, trial_label):
             rig.sim.world.place_object()
 
-    if isolation == "process":
-        from rig.monitor.process import MonitorProcess
-        monitor = MonitorProcess(source, mode=mode, threads=threads)
-    else:
-        monitor = StreamingMonitor(parts, mode=mode, threads=threads)
+    monitor = open_monitor(source, isolation, mode=mode, threads=threads)
     worker = MonitorWorker(monitor, clock=rig.devices.clock, on_failure="stop")
     reflex = SlipReflex(worker, on_slip="log")
     hooks = combine(_Place(), reflex)
@@ -197,8 +193,8 @@ def replay_agreement(parts, trial_dirs: list, threads: int | None, max_frames: i
 
 
 def format_table(rows: list[BenchRow]) -> list[str]:
-    head = ("| backbone | mode | backend chosen | runs in | latency p50 ms | p95 ms | max ms | compute p50 ms | rate Hz | "
-            "frames | skipped | recording lost | trials | slip delay median (frames) | missed / false slips |")
+    head = ("| backbone | mode | backend chosen | runs in | latency p50 ms | p95 ms | max ms | compute p50 ms | "
+            "rate Hz | frames | skipped | recording lost | trials | slip delay median (frames) | missed / false slips |")
     lines = [head, "|" + "---|" * 15]
     for r in rows:
         where = "own process" if r.isolation == "process" else "recorder's process"

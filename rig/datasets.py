@@ -22,7 +22,9 @@ slip yet: labelled "slip", they taught the model that every lift starts as a sli
 stable test trials). So, with a lead-in, a slip trial's windows start counting where its recording shows the
 slip: from the first frame whose evidence image track (protocols.evidence: how far the object has moved down
 relative to the fingers since the lift began) reaches `slip_visible_mm`; the earlier ones are left out, not
-relabelled. A trial without a reliable track keeps all its windows. Every window of a trial carries the trial's label (the protocol's schedule label, or
+relabelled. A trial without a reliable track keeps all its windows.
+
+Every window of a trial carries the trial's label (the protocol's schedule label, or
 the evidence label with `label="evidence"`). Splits are by object so test objects are never seen in training;
 a seeded fraction split is stratified by category (meta "category", else the simulated catalog).
 """
@@ -47,6 +49,7 @@ MANIFEST_VERSION = 1
 SLIP_VISIBLE_MM = 1.0                 # image-track displacement at which a slip counts as shown (lead-in only)
 SPLITS = ("train", "val", "test")
 LABEL_NAMES = {0: "slip", 1: "stable"}
+SLIP_CLASS = 0                        # the label (and model output index) of a slip
 
 
 # ------------------------------------------------------------------------------------------ tactile kinds
@@ -301,7 +304,7 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
         kind = tactile_kind(tr)
         tactile_handler(kind).check_trial(tr, sensor_ids)
         kinds.add(kind)
-        rows.append((tr, int(lab), (first, last), (lo, hi, visible), starts, object_category(tr, catalog), kind))
+        rows.append((tr, int(lab), (first, last), (lo, hi), visible, starts, object_category(tr, catalog), kind))
     if not rows:
         reasons = ", ".join(f"{n} {why}" for why, n in skipped.items()) or "none usable"
         raise UserError(f"no usable trials under {data_dir} ({reasons})")
@@ -310,20 +313,20 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
     kind = kinds.pop()
 
     categories = {}
-    for tr, _, _, _, _, cat, _ in rows:
+    for tr, *_, cat, _ in rows:
         if categories.setdefault(tr.object, cat) != cat:
             raise UserError(f"object {tr.object} has trials of two categories ({categories[tr.object]}, {cat})")
     split = split_objects(categories, test_objects, val_objects, test_frac, val_frac, seed)
 
     trial_rows, windows = [], []
-    for tr, lab, valid, frames, starts, cat, _ in rows:
+    for tr, lab, valid, frames, visible, starts, cat, _ in rows:
         rel = tr.path.relative_to(data_dir).as_posix()
         s = split[tr.object]
         row = {"path": rel, "object": tr.object, "category": cat, "label": lab, "split": s,
                "valid_frames": list(valid), "n_frames": tr.n_frames, "flagged": tr.flagged}
         if lead_in:
-            row["frames"] = list(frames[:2])
-            row["slip_visible_frame"] = frames[2]
+            row["frames"] = list(frames)
+            row["slip_visible_frame"] = visible
         trial_rows.append(row)
         windows += [{"trial": rel, "start": st, "label": lab, "object": tr.object, "category": cat, "split": s}
                     for st in starts]
@@ -332,7 +335,8 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
         "format": MANIFEST_FORMAT, "version": MANIFEST_VERSION,
         "data": str(data_dir), "data_relative": os.path.relpath(data_dir, out_dir.resolve()),
         "seq_len": seq_len, "stride": 1, "lead_in": int(lead_in),
-        "slip_visible_mm": float(slip_visible_mm) if lead_in else None, "label_source": label, "drop_flagged": drop_flagged,
+        "slip_visible_mm": float(slip_visible_mm) if lead_in else None, "label_source": label,
+        "drop_flagged": drop_flagged,
         "split_params": {"test_objects": _parse_names(test_objects), "val_objects": _parse_names(val_objects),
                          "test_frac": test_frac, "val_frac": val_frac, "seed": seed},
         "skipped": dict(skipped),

@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from pathlib import Path
+
+from protocols.trial_files import read_trial
 
 FPS = 30.0
 
@@ -54,10 +57,6 @@ def decision_timing(data_dir, trial_rows: list[dict], window_trials: list[str], 
 
     trial_rows: the dataset manifest's rows of the split; window_*: one entry per window (its trial path and
     start frame) with its p(slip)."""
-    from pathlib import Path
-
-    from protocols.trial_files import read_trial
-
     by_trial = defaultdict(list)
     for rel, start, p in zip(window_trials, window_starts, p_slip):
         by_trial[rel].append((int(start) + seq_len - 1, float(p)))

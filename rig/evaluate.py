@@ -11,11 +11,11 @@ from collections import defaultdict
 from pathlib import Path
 
 
+from rig.datasets import SLIP_CLASS
 from rig.decision_timing import decision_timing, format_timing
 from rig.errors import UserError
 
 CLASS_NAMES = ["slip", "stable"]
-SLIP_CLASS = 0
 # The paper's Table (CNN-MSTCN, visual + tactile, its own dataset), printed under a comparison for reference.
 PAPER = {"model": "cnn-mstcn (paper)", "accuracy": 0.9696, "precision": 0.9519, "recall": 0.9900, "f1": 0.9706}
 
@@ -140,7 +140,7 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
     y_true = bank.labels.tolist()
     m = compute_metrics(y_true, y_pred)
     timing_bank, timing_probs = bank, probs
-    if any("slip_visible_frame" in t for t in ds.trials(split)):
+    if any(t.get("slip_visible_frame") is not None for t in ds.trials(split)):
         # Training left out slip windows from before the slip showed; the monitor sees them all.
         timing_bank = WindowBank(every_lift_window(ds), split, cache, spec["modality"] != "visual", tactile_cache)
         timing_probs, _ = predict(model, timing_bank, ctx.device)

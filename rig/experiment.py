@@ -212,8 +212,9 @@ class Experiment:
         if run.exists() and not resume:
             shutil.rmtree(run)               # started but no epoch finished: nothing worth keeping
         t0 = time.perf_counter()
+        weights = None if self.injected else self.settings["backbone"]["weights"]
         tcfg = TrainConfig(dataset=str(ds.root), out=str(run), model=model, modality=modality,
-                           backbone=self.cfg.backbone, backbone_weights=None if self.injected else self.settings["backbone"]["weights"],
+                           backbone=self.cfg.backbone, backbone_weights=weights,
                            epochs=self.cfg.epochs, lr=self.cfg.lr, batch_size=self.cfg.batch_size,
                            seed=self.cfg.seed, resume=resume, device="cpu", progress=False,
                            kernels=list(self.cfg.kernels), relative=self.cfg.relative)

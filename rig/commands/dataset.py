@@ -54,8 +54,9 @@ def _info(args: argparse.Namespace) -> int:
     from rig.datasets import load_dataset
     ds = load_dataset(args.dataset)
     m, s = ds.manifest, ds.summary()
-    print(f"dataset {ds.root}: data {m['data']}, seq_len {m['seq_len']}, lead-in {m.get('lead_in', 0)}, labels from {m['label_source']}, "
-          f"tactile {m['tactile']['kind']} x{len(ds.sensors)} ({m['tactile'].get('name', '')})")
+    print(f"dataset {ds.root}: data {m['data']}, seq_len {m['seq_len']}, lead-in {m.get('lead_in', 0)}, "
+          f"labels from {m['label_source']}, tactile {m['tactile']['kind']} x{len(ds.sensors)} "
+          f"({m['tactile'].get('name', '')})")
     print(f"{'split':<6} {'objects':>7} {'trials':>7} {'windows':>8} {'stable':>7} {'slip':>6}")
     for name, v in s["splits"].items():
         print(f"{name:<6} {v['objects']:>7} {v['trials']:>7} {v['windows']:>8} {v['stable']:>7} {v['slip']:>6}")

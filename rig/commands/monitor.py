@@ -26,20 +26,15 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rig.build import build_rig
-    from rig.monitor.engine import MonitorWorker, StreamingMonitor
+    from rig.monitor.engine import MonitorWorker, open_monitor
     from rig.monitor.live_view import run_live
     from rig.monitor.video import MonitorVideo
 
     if args.seconds is not None and not args.seconds > 0:
         raise UserError("--seconds must be > 0")
     cfg = load_cfg_from_args(args)
-    kwargs = dict(mode=args.mode, threads=args.threads, threshold=args.threshold, confirm=args.confirm,
-                  backbone_weights=args.backbone_weights)
-    if args.isolation == "process":
-        from rig.monitor.process import MonitorProcess
-        monitor = MonitorProcess(args.model, **kwargs)
-    else:
-        monitor = StreamingMonitor(args.model, **kwargs)
+    monitor = open_monitor(args.model, args.isolation, mode=args.mode, threads=args.threads,
+                           threshold=args.threshold, confirm=args.confirm, backbone_weights=args.backbone_weights)
     if monitor.pretrained is False:
         print("note: the run's backbone is randomly initialised: p(slip) reflects no ImageNet features")
     video = MonitorVideo(args.video, cfg["camera"]["fps"], monitor.threshold) if args.video else None

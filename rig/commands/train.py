@@ -55,7 +55,8 @@ def _train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(dataset=args.dataset, out=args.out, model=args.model, modality=args.modality,
                       backbone=args.backbone, backbone_weights=args.backbone_weights,
                       batch_size=args.batch_size, seed=args.seed, kernels=args.kernels,
-                      fusion_kernels=args.fusion_kernels, relative=args.relative, weight_decay=args.weight_decay, resume=args.resume,
+                      fusion_kernels=args.fusion_kernels, relative=args.relative,
+                      weight_decay=args.weight_decay, resume=args.resume,
                       device=args.device, progress=not args.no_progress,
                       **{k: v for k, v in given.items() if v is not None})
     summary = train(cfg)

@@ -1,7 +1,8 @@
 """The frozen backbone through ONNX Runtime: on CPUs without native bf16 (this project's AVX2 machines), its
 MLAS kernels run ResNet18 and EfficientNet-Lite0 2-3x faster than eager PyTorch (measured in
-docs/BENCHMARKS.md). Used by the feature cache and as a candidate of the monitor's "fastest" mode: exported from the same weights,
-checked against eager fp32 on a probe input, and skipped (with the reason) when onnx/onnxruntime are missing."""
+docs/BENCHMARKS.md). Used by the feature cache and as a candidate of the monitor's "fastest" mode: exported from
+the same weights, checked against eager fp32 on a probe input, and skipped (with the reason) when
+onnx/onnxruntime are missing."""
 from __future__ import annotations
 
 import io

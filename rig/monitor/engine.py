@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from rig.datasets import SLIP_CLASS
 from rig.errors import UserError
 
 MODES = ("fp32", "bf16", "fastest")
@@ -51,7 +52,6 @@ FAILURE_POLICIES = ("continue", "stop")
 ISOLATIONS = ("thread", "process")      # where MonitorWorker runs the StreamingMonitor
 DEFAULT_THRESHOLD = 0.5
 DEFAULT_SEQ_LEN = 13
-SLIP_CLASS = 0
 
 
 class MonitorError(UserError):
@@ -279,7 +279,8 @@ class StepResult:
 class StreamingMonitor:
     """p(slip) per new frame from a trained run (or MonitorParts), with a ring buffer of per-frame inputs.
 
-    source: a run folder (str/Path), a MonitorParts, or a tuple (model, spec, backbone, tactile_encoder).
+    source: a run folder (str/Path), a MonitorParts, a tuple (model, spec, backbone, tactile_encoder), or a
+    zero-argument factory returning one of these.
     mode: "fp32" | "bf16" | "fastest" (module docstring). threads: torch.set_num_threads when not None.
     threshold: overrides the run's; confirm: consecutive frames at or above it before a slip decision.
     """
@@ -293,6 +294,8 @@ class StreamingMonitor:
             raise MonitorError(f"monitor warm-up {warmup!r}: choose one of {', '.join(WARMUPS)}")
         if int(confirm) < 1:
             raise MonitorError(f"--confirm {confirm}: need at least 1 frame")
+        if callable(source):
+            source = source()                    # a factory of MonitorParts (what a monitor process is sent)
         if isinstance(source, MonitorParts):
             parts = source
         elif isinstance(source, tuple):
@@ -430,6 +433,21 @@ class StreamingMonitor:
         return StepResult(p, self._above >= self.confirm, self._seen)
 
 
+def check_isolation(isolation: str) -> None:
+    if isolation not in ISOLATIONS:
+        raise MonitorError(f"monitor isolation {isolation!r}: choose one of {', '.join(ISOLATIONS)}")
+
+
+def open_monitor(source, isolation: str = "thread", **kwargs):
+    """A StreamingMonitor here ("thread": it runs in whichever thread calls it) or in a child process
+    ("process": rig.monitor.process.MonitorProcess); both take the same source and keyword arguments."""
+    check_isolation(isolation)
+    if isolation == "process":
+        from rig.monitor.process import MonitorProcess
+        return MonitorProcess(source, **kwargs)
+    return StreamingMonitor(source, **kwargs)
+
+
 # ------------------------------------------------------------------------------------------ beside a rig
 
 
@@ -550,8 +568,7 @@ class MonitorWorker:
                  isolation: str = "thread", **monitor_kwargs):
         if on_failure not in FAILURE_POLICIES:
             raise MonitorError(f"monitor failure policy {on_failure!r}: choose one of {', '.join(FAILURE_POLICIES)}")
-        if isolation not in ISOLATIONS:
-            raise MonitorError(f"monitor isolation {isolation!r}: choose one of {', '.join(ISOLATIONS)}")
+        check_isolation(isolation)               # a wrong option is refused under either policy
         self.on_failure = on_failure
         self.clock = clock
         self.queue = DropOldestQueue(queue_size)
@@ -570,13 +587,10 @@ class MonitorWorker:
         self._gen = 0                # trial generation the worker is in
         self._gen_wanted = 0         # trial generation the producer started last
         try:
-            if isinstance(source, StreamingMonitor) or hasattr(source, "push"):
+            if hasattr(source, "push"):
                 self.monitor = source                # a StreamingMonitor or a MonitorProcess, built by the caller
-            elif isolation == "process":
-                from rig.monitor.process import MonitorProcess
-                self.monitor = MonitorProcess(source, **monitor_kwargs)
             else:
-                self.monitor = StreamingMonitor(source, **monitor_kwargs)
+                self.monitor = open_monitor(source, isolation, **monitor_kwargs)
         except MonitorError as err:
             if on_failure == "stop":
                 raise

@@ -37,9 +37,7 @@ def _child(conn, source, kwargs: dict) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from rig.monitor.engine import StreamingMonitor
     try:
-        if callable(source):
-            source = source()                # a factory of MonitorParts, called here (module docstring)
-        mon = StreamingMonitor(source, **kwargs)
+        mon = StreamingMonitor(source, **kwargs)     # a factory source builds its parts here, in the child
     except Exception as err:             # reported to the parent, which raises it as a MonitorError
         conn.send(("error", str(err) if isinstance(err, MonitorError) else _one_line(err)))
         return
