@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 BENCH_BACKBONES = ("resnet18", "resnet34")
+BENCH_IMAGE_SIZES = ("224x224", "128x96")    # the paper's input, and the 4:3 quarter that a CPU keeps up with
 BENCH_MODES = ("fp32", "fastest")
 DOC_PATH = Path(__file__).resolve().parent.parent / "docs" / "BENCHMARKS.md"
 SECTION_START = "<!-- bench monitor: start -->"
@@ -40,6 +41,7 @@ SECTION_END = "<!-- bench monitor: end -->"
 @dataclass
 class BenchRow:
     backbone: str
+    image_size: str               # the backbone's input, WIDTHxHEIGHT ("-" without a camera branch)
     mode: str
     backend: str
     isolation: str
@@ -75,17 +77,18 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def _random_parts(backbone_name: str, seq_len: int = 13):
+def _random_parts(backbone_name: str, seq_len: int = 13, image_size: str | None = None):
     import torch
 
     from rig.models import build_model, model_spec
-    from rig.models.backbones import build_backbone
+    from rig.models.backbones import build_backbone, image_preprocess
     from rig.monitor.engine import MonitorParts, TactileInput
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)                 # the same parts wherever they are built (a monitor process too)
         backbone = build_backbone(backbone_name, None)
         model = build_model(model_spec("cnn-mstcn", "both", visual_dim=backbone.feature_dim)).eval()
     return MonitorParts(model, model.spec, backbone, TactileInput([0, 1]), seq_len=seq_len,
+                        preprocess=image_preprocess(image_size)[0],
                         source=f"random cnn-mstcn + random {backbone_name}", pretrained=False)
 
 
@@ -120,8 +123,9 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
     fps = float(cfg["camera"]["fps"])
     spec = rig.sim.world.obj
     widths = _widths(spec, cfg)
-    row = BenchRow(parts.backbone.name if parts.backbone is not None else "-", mode, monitor.backend, isolation,
-                   0, 0, 0, 0, 0.0)
+    size = getattr(monitor, "image_size", None)
+    row = BenchRow(parts.backbone.name if parts.backbone is not None else "-",
+                   f"{size[0]}x{size[1]}" if size else "-", mode, monitor.backend, isolation, 0, 0, 0, 0, 0.0)
     kept = []
     try:
         k = 0
@@ -193,12 +197,12 @@ def replay_agreement(parts, trial_dirs: list, threads: int | None, max_frames: i
 
 
 def format_table(rows: list[BenchRow]) -> list[str]:
-    head = ("| backbone | mode | backend chosen | runs in | latency p50 ms | p95 ms | max ms | compute p50 ms | "
+    head = ("| backbone | input | mode | backend chosen | runs in | latency p50 ms | p95 ms | max ms | compute p50 ms | "
             "rate Hz | frames | skipped | recording lost | trials | slip delay median (frames) | missed / false slips |")
-    lines = [head, "|" + "---|" * 15]
+    lines = [head, "|" + "---|" * 16]
     for r in rows:
         where = "own process" if r.isolation == "process" else "recorder's process"
-        lines.append(f"| {r.backbone} | {r.mode} | {r.backend} | {where} | {r.pct(r.latency_ms, 50):.1f} | "
+        lines.append(f"| {r.backbone} | {r.image_size} | {r.mode} | {r.backend} | {where} | {r.pct(r.latency_ms, 50):.1f} | "
                      f"{r.pct(r.latency_ms, 95):.1f} | {max(r.latency_ms) if r.latency_ms else float('nan'):.1f} | "
                      f"{r.pct(r.compute_ms, 50):.1f} | {r.rate_hz:.1f} | {r.frames_recorded} | {r.skipped} | "
                      f"{r.recording_dropped} | {r.trials} | {r.pct(r.slip_delays_frames, 50):.1f} | "
@@ -228,7 +232,8 @@ def write_doc(lines: list[str], path: Path = DOC_PATH) -> Path:
 
 def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | None = None,
               config: str | None = None, backbones=BENCH_BACKBONES, modes=BENCH_MODES, doc: Path | None = DOC_PATH,
-              out=None, isolations=("process",), object_name: str | None = None) -> list[BenchRow]:
+              out=None, isolations=("process",), object_name: str | None = None,
+              image_sizes=BENCH_IMAGE_SIZES) -> list[BenchRow]:
     import torch
 
     from rig.build import build_rig
@@ -239,14 +244,15 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
     out = out or sys.stdout
     cfg = load_config(config)
     if model is not None:
-        parts_by_bb = {}
+        parts_by_config = {}
         run_parts = load_run(model)
-        parts_by_bb[getattr(run_parts.backbone, "name", "-")] = run_parts
-        sources = {name: str(model) for name in parts_by_bb}
+        parts_by_config[getattr(run_parts.backbone, "name", "-")] = run_parts
+        sources = {name: str(model) for name in parts_by_config}
         model_note = f"trained run {model} ({run_parts.spec.get('arch')}/{run_parts.spec.get('modality')})"
-    else:
-        parts_by_bb = {name: _random_parts(name) for name in backbones}
-        sources = {name: functools.partial(_random_parts, name) for name in backbones}
+    else:   # one configuration per backbone and input size, labelled e.g. "resnet18@128x96"
+        sources = {f"{name}@{size}": functools.partial(_random_parts, name, image_size=size)
+                   for name in backbones for size in image_sizes}
+        parts_by_config = {label: make() for label, make in sources.items()}
         model_note = ("RANDOMLY INITIALISED cnn-mstcn heads and backbones (no --model given): timings are real, "
                       "p(slip) values and the accuracy comparison are not meaningful")
     rows: list[BenchRow] = []
@@ -265,7 +271,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
         with build_rig(cfg, mock=True, sim_speed=1.0, object_spec=spec) as rig:
             object_used = rig.sim.world.obj.name
             rig.devices.arm.enable()
-            for bb, parts in parts_by_bb.items():
+            for bb, parts in parts_by_config.items():
                 for isolation in isolations:
                     for mode in modes:
                         print(f"bench monitor: {bb} {mode} ({isolation}): {seconds:g} s of recording ...", file=out,
@@ -280,7 +286,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
             for bb, trials in kept.items():
                 if trials:
                     print(f"bench monitor: {bb}: fastest vs fp32 on the recorded frames ...", file=out, flush=True)
-                    agreement[bb] = replay_agreement(parts_by_bb[bb], trials, threads)
+                    agreement[bb] = replay_agreement(parts_by_config[bb], trials, threads)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     lines = [f"## rig bench monitor", "",
@@ -294,7 +300,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
              *format_table(rows), ""]
     if agreement:
         lines += ["Fastest mode vs fp32 on the same recorded frames:", "",
-                  "| backbone | fastest backend | frames | max abs dp(slip) | mean abs dp | decisions differ % |",
+                  "| backbone (@ input) | fastest backend | frames | max abs dp(slip) | mean abs dp | decisions differ % |",
                   "|---|---|---|---|---|---|"]
         for bb, a in agreement.items():
             lines.append(f"| {bb} | {a['fast_backend']} | {a['frames']} | {a['max_dp']:.2e} | {a['mean_dp']:.2e} | "
@@ -329,6 +335,9 @@ def register_bench(sub) -> None:
                         "of the recorder's process, or both (one row each)")
     p.add_argument("--backbones", default=",".join(BENCH_BACKBONES),
                    help="comma-separated backbones without --model (default resnet18,resnet34)")
+    p.add_argument("--image-sizes", default=",".join(BENCH_IMAGE_SIZES), metavar="WxH,...",
+                   help="backbone input sizes without --model, one row set each (default 224x224,128x96); "
+                        "a trained run uses its own")
     p.add_argument("--object", default=None, help="simulated catalog object to grasp (default: the first)")
     p.add_argument("--no-doc", action="store_true", help="do not write docs/BENCHMARKS.md")
     p.set_defaults(handler=_handler)
@@ -343,7 +352,14 @@ def _handler(args: argparse.Namespace) -> int:
     unknown = sorted(set(backbones) - {"resnet18", "resnet34", "efficientnet_lite0"})
     if unknown:
         raise UserError(f"--backbones: unknown {', '.join(unknown)} (resnet18, resnet34, efficientnet_lite0)")
+    from rig.models.backbones import parse_image_size
+    try:
+        sizes = tuple("{}x{}".format(*parse_image_size(t.strip())) for t in args.image_sizes.split(",") if t.strip())
+    except ValueError as exc:
+        raise UserError(f"--image-sizes: {exc}") from None
+    if not sizes:
+        raise UserError("--image-sizes: give at least one WIDTHxHEIGHT")
     run_bench(seconds=args.seconds, model=args.model, threads=args.threads, config=args.config,
               doc=None if args.no_doc else DOC_PATH, isolations=isolations, backbones=backbones,
-              object_name=args.object)
+              object_name=args.object, image_sizes=sizes)
     return 0

@@ -98,6 +98,7 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
     another split than test) and the confusion matrix PNG."""
     from rig.datasets import SPLITS, load_dataset
     from rig.plots import plot_confusion
+    from rig.features import run_preprocess
     from rig.train import Dist, WindowBank, load_backbone, pick_device, predict, prepare_features
 
     run = Path(run)
@@ -127,6 +128,8 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
         if info and (backbone.name, backbone.weights_id) != (info.get("name"), info.get("weights_id")):
             raise UserError(f"the run used backbone {info.get('name')} weights {info.get('weights_id')}, "
                             f"this one is {backbone.name} {backbone.weights_id}: pass the run's weights file")
+        if preprocess is None:
+            preprocess, preprocess_id = run_preprocess(config.get("backbone"))
         if spec["modality"] != "tactile":
             cache = prepare_features(ds, backbone, ctx, progress=progress, preprocess=preprocess,
                                      preprocess_id=preprocess_id, splits=(split,))

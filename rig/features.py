@@ -51,9 +51,26 @@ def auto_threads() -> int:
     return max(1, min(n, int(cores - load + 0.5)))
 
 
-def default_preprocess():
-    from rig.models.backbones import PREPROCESS_ID, imagenet_preprocess
-    return imagenet_preprocess, PREPROCESS_ID
+def default_preprocess(image_size=None):
+    """(fn, cache id) of the ImageNet preprocessing at `image_size` ("WxH" or (w, h); None: 224x224)."""
+    from rig.models.backbones import image_preprocess
+    return image_preprocess(image_size)
+
+
+def run_preprocess(backbone_info: dict | None):
+    """(fn, cache id) of the preprocessing a run's features were made with, from RUN/config.json's "backbone"
+    block (runs from before `--image-size` recorded none: 224x224)."""
+    from rig.errors import UserError
+    info = backbone_info if isinstance(backbone_info, dict) else {}
+    try:
+        fn, pid = default_preprocess(info.get("image_size"))
+    except ValueError as exc:
+        raise UserError(f"the run's backbone image size: {exc}; retrain the run") from None
+    want = info.get("preprocess_id")
+    if want and want != pid:
+        raise UserError(f"the run's features were made with preprocessing {want!r}, this rig makes {pid!r}: "
+                        f"retrain the run with this version")
+    return fn, pid
 
 
 class FeatureCache:

@@ -60,6 +60,7 @@ class TrainConfig:
     modality: str = "both"
     backbone: str | None = None          # None: resnet34 with --backbone-weights, else the offline fallback
     backbone_weights: str | None = None  # FILE, "package" (efficientnet_lite0) or "random"
+    image_size: str = "224x224"          # the backbone's input WIDTHxHEIGHT (128x96: ResNet18 at 30 Hz on a CPU)
     epochs: int = DEFAULT_EPOCHS
     lr: float = DEFAULT_LR
     batch_size: int = 8
@@ -154,6 +155,14 @@ def resolve_backbone(name: str | None, weights: str | None) -> tuple[str, str | 
     if weights == "package" and name != FALLBACK_BACKBONE:
         raise UserError(f"--backbone-weights package exists only for {FALLBACK_BACKBONE}; pass a {name} file")
     return name, weights, f"{name} with weights {weights}"
+
+
+def _image_size(text) -> tuple[int, int]:
+    from rig.models.backbones import parse_image_size
+    try:
+        return parse_image_size(text)
+    except ValueError as exc:
+        raise UserError(f"--image-size: {exc}") from None
 
 
 def load_backbone(name: str, weights: str | None):
@@ -287,6 +296,10 @@ def _check_resume(out: Path, cfg: TrainConfig, spec: dict) -> dict:
         diff = sorted(k for k in spec if old["spec"].get(k) != spec[k])
         raise UserError(f"--resume: {out} was trained with another model ({', '.join(diff)} differ); "
                         f"use the same --model/--modality/--kernels/--backbone")
+    was = _image_size(old.get("args", {}).get("image_size"))
+    if spec.get("modality") != "tactile" and was != _image_size(cfg.image_size):
+        raise UserError(f"--resume: {out} was trained on {was[0]}x{was[1]} images; pass --image-size "
+                        f"{was[0]}x{was[1]}")
     return old
 
 
@@ -319,6 +332,10 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
     tactile_source = tactile_handler(ds.tactile_kind).image_source if uses_tactile else None
     note, backbone_info = "", None
     if uses_visual or tactile_source:
+        image_size = _image_size(cfg.image_size)
+        if preprocess is None:
+            from rig.features import default_preprocess
+            preprocess, preprocess_id = default_preprocess(image_size)
         weights = cfg.backbone_weights
         if backbone is None:
             name, weights, note = resolve_backbone(cfg.backbone, cfg.backbone_weights)
@@ -330,7 +347,8 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
         # "weights" is what build_backbone needs to rebuild these features (evaluate, the live monitor)
         backbone_info = {"name": backbone.name, "weights_id": backbone.weights_id,
                          "pretrained": bool(getattr(backbone, "pretrained", False)),
-                         "feature_dim": int(backbone.feature_dim), "weights": weights or "random", "note": note}
+                         "feature_dim": int(backbone.feature_dim), "weights": weights or "random", "note": note,
+                         "image_size": list(image_size), "preprocess_id": preprocess_id}
     try:
         spec = model_spec(arch=cfg.model, modality=cfg.modality,
                           visual_dim=int(backbone.feature_dim) if uses_visual else None,

@@ -86,9 +86,10 @@ def test_pad_warmup_matches_offline_on_a_padded_window():
     assert first == pytest.approx(_offline(model, backbone, padded_imgs, padded_raw, base, 4)[0], abs=1e-5)
 
 
-def test_fastest_mode_is_measured_and_agrees_with_fp32():
+@pytest.mark.parametrize("arch", ["cnn-tcn", "cnn-mstcn", "cnn-lstm"])
+def test_fastest_mode_is_measured_and_agrees_with_fp32(arch):
     backbone = TinyBackbone()
-    model = build_model(model_spec("cnn-tcn", "both", visual_dim=8)).eval()
+    model = build_model(model_spec(arch, "both", visual_dim=8)).eval()
     images, raw, base = _stream(5, seed=7)
     ref = StreamingMonitor(MonitorParts(model, model.spec, backbone, TactileInput(), seq_len=3), mode="fp32")
     fast = StreamingMonitor(MonitorParts(model, model.spec, backbone, TactileInput(), seq_len=3), mode="fastest")
@@ -96,6 +97,9 @@ def test_fastest_mode_is_measured_and_agrees_with_fp32():
     assert "eager fp32" in names and "channels_last fp32" in names and len(names) >= 2
     assert all(ms > 0 for _, ms in fast.speed_table)
     assert fast.backend in names
+    # the temporal heads are timed eager and jit-frozen (traced through weight norm and the LSTM too)
+    assert {"heads eager", "heads jit-frozen"} <= set(names) and f"heads {fast.head_backend}" in names
+    assert ref.head_backend == "eager" and not any(n.startswith("heads") for n, _ in ref.speed_table)
     for mon in (ref, fast):
         mon.reset(base)
     a = [ref.push(images[i], raw[i]).p_slip for i in range(5)]

@@ -191,3 +191,26 @@ def test_imagenet_preprocess():
         imagenet_preprocess(frames[0])
     with pytest.raises(ValueError, match="uint8"):
         imagenet_preprocess(frames.astype(np.float32))
+
+
+def test_image_size_option_resizes_keeps_ids_apart_and_pickles():
+    """--image-size: WxH parsing, the tensor it makes, a cache id of its own (224x224 keeps the historical one)."""
+    import pickle
+
+    from rig.models.backbones import image_preprocess, parse_image_size, preprocess_id
+    assert parse_image_size(None) == (224, 224) and parse_image_size("128x96") == (128, 96)
+    assert parse_image_size(" 160X120 ") == (160, 120) and parse_image_size((64, 48)) == (64, 48)
+    for bad in ("128", "128x", "axb", "16x16", "1280x96", "128x960", "-1x5"):
+        with pytest.raises(ValueError, match="image size"):
+            parse_image_size(bad)
+    assert preprocess_id("224x224") == PREPROCESS_ID
+    assert preprocess_id("128x96") != preprocess_id("96x128") != PREPROCESS_ID
+    frames = np.random.default_rng(2).integers(0, 256, (2, 480, 640, 3), dtype=np.uint8)
+    fn, pid = image_preprocess("128x96")
+    x = fn(frames)
+    assert x.shape == (2, 3, 96, 128) and pid == preprocess_id((128, 96))
+    assert torch.equal(pickle.loads(pickle.dumps(fn))(frames), x)   # a monitor process receives it pickled
+    # the same area resize at either size: the mean intensity survives
+    assert abs(float(x[0].mean()) - float(imagenet_preprocess(frames)[0].mean())) < 0.02
+    feats = build_backbone("resnet18", None)(x)
+    assert feats.shape == (2, 512)                                   # global pooling: any input size

@@ -120,13 +120,28 @@ def test_cli_end_to_end_640x480_and_compare(tmp_path, capsys, monkeypatch):
                     "--test-objects", "p", "--val-objects", "q"], monkeypatch) == 0
     common = ["--dataset", str(tmp_path / "ds"), "--epochs", "2", "--no-progress"]
     assert run_cli(["train", *common, "--out", str(tmp_path / "r1"), "--backbone", "resnet18",
-                    "--backbone-weights", "random", "--modality", "both"], monkeypatch) == 0
+                    "--backbone-weights", "random", "--modality", "both", "--image-size", "128x96"],
+                   monkeypatch) == 0
+    # the input size is the run's: recorded, in the cache key, used by evaluate and by the live monitor
+    info = json.loads((tmp_path / "r1" / "config.json").read_text())["backbone"]
+    assert info["image_size"] == [128, 96] and "128x96" in info["preprocess_id"]
+    caches = sorted(d.name for d in (tmp_path / "ds" / "cache").iterdir())
+    assert len(caches) == 1 and "area128x96" in caches[0]
+    from rig.monitor.engine import StreamingMonitor
+    mon = StreamingMonitor(tmp_path / "r1")
+    assert mon.image_size == (128, 96) and "at 128x96" in mon.description
     assert run_cli(["train", *common, "--out", str(tmp_path / "r2"), "--model", "cnn-lstm",
                     "--modality", "tactile"], monkeypatch) == 0
     for run in ("r1", "r2"):
         assert run_cli(["evaluate", "--run", str(tmp_path / run), "--dataset", str(tmp_path / "ds"),
                         "--no-progress"], monkeypatch) == 0
+    assert len(list((tmp_path / "ds" / "cache").iterdir())) == 1     # evaluate reused the run's 128x96 cache
     capsys.readouterr()
+    assert run_cli(["train", *common, "--out", str(tmp_path / "r1"), "--backbone", "resnet18",
+                    "--backbone-weights", "random", "--modality", "both", "--resume"], monkeypatch) == 2
+    assert "--image-size 128x96" in capsys.readouterr().err
+    assert run_cli(["train", *common, "--out", str(tmp_path / "r5"), "--image-size", "128by96"], monkeypatch) == 2
+    assert "--image-size" in capsys.readouterr().err and not (tmp_path / "r5").exists()
     assert run_cli(["evaluate", "--compare", str(tmp_path / "r1"), str(tmp_path / "r2")], monkeypatch) == 0
     table = capsys.readouterr().out
     assert "r1" in table and "cnn-lstm" in table and "resnet18 (random)" in table and "(paper)" in table

@@ -29,6 +29,9 @@ def register(sub) -> None:
                         "efficientnet_lite0 with its package ImageNet weights)")
     p.add_argument("--backbone-weights", default=None,
                    help="torchvision-format state-dict FILE, 'package' (efficientnet_lite0) or 'random'")
+    p.add_argument("--image-size", default="224x224", metavar="WxH",
+                   help="the backbone's input in pixels (default 224x224, the paper's; 128x96 keeps the "
+                        "camera's 4:3 at a quarter of the pixels: ResNet18 at 30 Hz on a 2-core CPU)")
     p.add_argument("--epochs", type=int, default=None, help="epochs (default: rig.train.DEFAULT_EPOCHS)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: rig.train.DEFAULT_LR)")
     p.add_argument("--batch-size", type=int, default=8)
@@ -54,7 +57,7 @@ def _train(args: argparse.Namespace) -> int:
     given = {"epochs": args.epochs, "lr": args.lr}
     cfg = TrainConfig(dataset=args.dataset, out=args.out, model=args.model, modality=args.modality,
                       backbone=args.backbone, backbone_weights=args.backbone_weights,
-                      batch_size=args.batch_size, seed=args.seed, kernels=args.kernels,
+                      image_size=args.image_size, batch_size=args.batch_size, seed=args.seed, kernels=args.kernels,
                       fusion_kernels=args.fusion_kernels, relative=args.relative,
                       weight_decay=args.weight_decay, resume=args.resume,
                       device=args.device, progress=not args.no_progress,

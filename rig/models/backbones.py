@@ -5,14 +5,21 @@ can be computed once per frame and cached (training never reruns the backbone) a
 when streaming. The authors' code left the "frozen" ResNet's BatchNorm in train mode so its statistics drifted;
 a `Backbone` here has no trainable parameters and *cannot* leave eval mode (`train()` is overridden).
 
-Inputs are (N, 3, 224, 224) float images made by `imagenet_preprocess`; outputs are (N, D) float32 global
-average-pooled features (D = 512 for the ResNets, 1280 for EfficientNet-Lite0). The feature cache keys on
-(`name`, `weights_id`, `PREPROCESS_ID`).
+Inputs are (N, 3, H, W) float images made by `imagenet_preprocess` (224x224 by default, as in the paper);
+outputs are (N, D) float32 global average-pooled features (D = 512 for the ResNets, 1280 for
+EfficientNet-Lite0), whatever the input size. The feature cache keys on (`name`, `weights_id`,
+`preprocess_id(size)`).
+
+Why a configurable input size: the backbone's cost grows with the pixel count, and on a CPU without native bf16
+a 224x224 ResNet18 cannot keep up with a 30 Hz camera (docs/BENCHMARKS.md). A smaller input keeping the
+camera's 4:3 aspect (128x96: a quarter of the pixels) is a different model input, so it is a training choice
+recorded in the run (`rig train --image-size`), never a speed mode of the monitor.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import os
 import warnings
@@ -32,20 +39,26 @@ __all__ = [
     "Backbone",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
+    "DEFAULT_IMAGE_SIZE",
     "INPUT_SIZE",
     "PREPROCESS_ID",
     "WeightsError",
     "bf16_supported",
     "build_backbone",
     "fast_mode",
+    "image_preprocess",
     "imagenet_preprocess",
+    "parse_image_size",
+    "preprocess_id",
 ]
 
 INPUT_SIZE = 224
+DEFAULT_IMAGE_SIZE = (INPUT_SIZE, INPUT_SIZE)      # (width, height) of the backbone's input, the paper's
+MIN_IMAGE_SIDE, MAX_IMAGE_WIDTH, MAX_IMAGE_HEIGHT = 32, 640, 480   # one ResNet output cell .. the camera frame
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 # Bump when imagenet_preprocess changes in any way that alters its output: cached features depend on it.
-PREPROCESS_ID = "rgb-area224-imagenet-v1"
+PREPROCESS_ID = "rgb-area224-imagenet-v1"           # the default size's id (preprocess_id(DEFAULT_IMAGE_SIZE))
 
 BACKBONES = {"resnet18": 512, "resnet34": 512, "efficientnet_lite0": 1280}
 RANDOM_INIT_SEED = 0  # random backbones are seeded so "random" features are reproducible (a cache key)
@@ -55,23 +68,57 @@ class WeightsError(UserError, ValueError):
     """A weights file exists but is not a state dict of the requested backbone."""
 
 
-def imagenet_preprocess(batch_uint8_rgb: np.ndarray) -> torch.Tensor:
-    """(N, H, W, 3) uint8 RGB frames -> (N, 3, 224, 224) float32 ImageNet-normalised tensor.
+def parse_image_size(text) -> tuple[int, int]:
+    """"128x96" (width x height), a (w, h) pair or None (the default) -> (width, height); ValueError otherwise."""
+    if text is None:
+        return DEFAULT_IMAGE_SIZE
+    if isinstance(text, str):
+        parts = text.lower().replace(" ", "").split("x")
+        if len(parts) != 2 or not all(p.isdigit() for p in parts):
+            raise ValueError(f"image size {text!r}: write WIDTHxHEIGHT in pixels, e.g. 224x224 or 128x96")
+        w, h = int(parts[0]), int(parts[1])
+    else:
+        w, h = (int(v) for v in text)
+    if not (MIN_IMAGE_SIDE <= w <= MAX_IMAGE_WIDTH and MIN_IMAGE_SIDE <= h <= MAX_IMAGE_HEIGHT):
+        raise ValueError(f"image size {w}x{h}: width must be {MIN_IMAGE_SIDE}-{MAX_IMAGE_WIDTH} and height "
+                         f"{MIN_IMAGE_SIDE}-{MAX_IMAGE_HEIGHT} pixels (the camera frame is 640x480)")
+    return w, h
 
-    Each frame is resized to 224x224 with cv2.INTER_AREA (the aspect ratio is not kept: 640x480 is squeezed,
-    as in the paper), scaled to [0, 1], then normalised with the ImageNet mean/std per channel. Channels must
-    already be RGB (convert BGR from OpenCV first). Deterministic; identified by PREPROCESS_ID. Every backbone
-    takes this tensor (EfficientNet-Lite0 converts it to its own (p - 127) / 128 scaling inside).
+
+def preprocess_id(size=DEFAULT_IMAGE_SIZE) -> str:
+    """The feature-cache id of `imagenet_preprocess` at `size`; the default size keeps its historical id."""
+    w, h = parse_image_size(size)
+    if (w, h) == DEFAULT_IMAGE_SIZE:
+        return PREPROCESS_ID
+    return PREPROCESS_ID.replace("area224", f"area{w}x{h}")
+
+
+def image_preprocess(size=DEFAULT_IMAGE_SIZE):
+    """(fn, id): `imagenet_preprocess` bound to `size` (a picklable partial, so a monitor process can take it)
+    and its cache id."""
+    w, h = parse_image_size(size)
+    return functools.partial(imagenet_preprocess, size=(w, h)), preprocess_id((w, h))
+
+
+def imagenet_preprocess(batch_uint8_rgb: np.ndarray, size=DEFAULT_IMAGE_SIZE) -> torch.Tensor:
+    """(N, H, W, 3) uint8 RGB frames -> (N, 3, height, width) float32 ImageNet-normalised tensor.
+
+    Each frame is resized to `size` = (width, height), 224x224 by default, with cv2.INTER_AREA (at 224x224 the
+    aspect ratio is not kept: 640x480 is squeezed, as in the paper), scaled to [0, 1], then normalised with the
+    ImageNet mean/std per channel. Channels must already be RGB (convert BGR from OpenCV first).
+    Deterministic; identified by preprocess_id(size). Every backbone takes this tensor (EfficientNet-Lite0
+    converts it to its own (p - 127) / 128 scaling inside).
     """
     arr = np.asarray(batch_uint8_rgb)
     if arr.ndim != 4 or arr.shape[-1] != 3:
         raise ValueError(f"imagenet_preprocess wants (N, H, W, 3) RGB frames, got shape {arr.shape}")
     if arr.dtype != np.uint8:
         raise ValueError(f"imagenet_preprocess wants uint8 frames, got {arr.dtype}")
-    out = np.empty((arr.shape[0], INPUT_SIZE, INPUT_SIZE, 3), dtype=np.float32)
+    width, height = size
+    out = np.empty((arr.shape[0], height, width, 3), dtype=np.float32)
     for i, frame in enumerate(arr):
-        if frame.shape[:2] != (INPUT_SIZE, INPUT_SIZE):
-            frame = cv2.resize(frame, (INPUT_SIZE, INPUT_SIZE), interpolation=cv2.INTER_AREA)
+        if frame.shape[:2] != (height, width):
+            frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
         out[i] = frame
     out *= 1.0 / 255.0
     out -= IMAGENET_MEAN
@@ -108,7 +155,7 @@ def fast_mode(kind: str = "fp32", force: bool = False) -> Iterator[str]:
 
 
 class Backbone(nn.Module):
-    """A frozen, always-eval image feature extractor: (N, 3, 224, 224) -> (N, feature_dim) float32.
+    """A frozen, always-eval image feature extractor: (N, 3, H, W) -> (N, feature_dim) float32.
 
     Attributes: name, feature_dim, weights_id (short hash of the weights file, "package" or "random"),
     pretrained (False for random init: features carry no ImageNet knowledge).

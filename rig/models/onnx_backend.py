@@ -16,7 +16,7 @@ MAX_ABS_DIFF = 1e-3        # features further than this from eager fp32 are refu
 
 
 def onnx_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: int | None = None) -> Callable | None:
-    """fn(x: (N,3,224,224) float tensor) -> (N, D) float32 tensor, or None when ONNX Runtime is unavailable or
+    """fn(x: (N,3,H,W) float tensor) -> (N, D) float32 tensor, or None when ONNX Runtime is unavailable or
     disagrees with PyTorch."""
     try:
         import onnxruntime as ort
@@ -35,6 +35,10 @@ def onnx_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: int |
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = int(threads or torch.get_num_threads())
     opts.inter_op_num_threads = 1
+    # Idle worker threads sleep instead of spinning: beside a recorder (or a simulator) a spinning thread steals
+    # the core the other worker needs. Measured, ResNet18 128x96 with 2 threads beside the simulated rig: p50
+    # 21.0 -> 18.0 ms, p95 30.2 -> 22.6 ms; on a quiet machine no different (11.0 vs 11.3 ms).
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
 
     def run(x: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,8 @@ comes from the first frame on (what the offline model says for a window whose fi
 Decision rule: slip when p(slip) >= threshold on `confirm` consecutive frames (threshold 0.5 unless the run's
 config.json records one, confirm 1). Class 0 is slip, so p(slip) = softmax(logits)[0].
 
-Speed modes for the backbone (the only heavy part; the temporal heads take ~2 ms for 13 steps):
+Speed modes for the backbone (the heavy part; the temporal heads take ~6 ms for 13 steps in eager mode, ~3 ms
+jit-frozen, which "fastest" also measures):
 - "fp32": the plain eager backbone in float32: the accuracy reference.
 - "bf16": channels_last + CPU autocast to bfloat16; on a CPU without native bf16 (no AVX512-BF16/AMX) it
   falls back to channels_last fp32 with a warning, since emulated bf16 is several times slower than fp32.
@@ -88,9 +89,10 @@ class TactileInput:
 class MonitorParts:
     """Everything a StreamingMonitor runs: the trained heads, the frozen backbone and the tactile encoder.
 
-    backbone: (N, 3, 224, 224) -> (N, D) module, or None for a tactile-only model. tactile_encoder: callable
+    backbone: (N, 3, H, W) -> (N, D) module, or None for a tactile-only model. tactile_encoder: callable
     raw (S_all, 4, 4, 3) -> (S, 3, 4, 4) float32 with an optional `set_baseline`, or None for visual-only.
-    preprocess: uint8 (N, H, W, 3) RGB -> (N, 3, 224, 224) tensor (rig.models.backbones.imagenet_preprocess).
+    preprocess: uint8 (N, H, W, 3) RGB -> (N, 3, h, w) tensor at the run's image size
+    (rig.models.backbones.image_preprocess; None: 224x224).
     """
 
     model: nn.Module
@@ -150,10 +152,15 @@ def load_run(run_dir: str | Path, backbone_weights: str | None = None) -> Monito
     seq_len = int(_find(merged, "seq_len", "dataset.seq_len", "data.seq_len", default=DEFAULT_SEQ_LEN))
     threshold = float(_find(merged, "threshold", "monitor.threshold", "decision.threshold",
                             default=DEFAULT_THRESHOLD))
-    backbone = None
+    backbone = preprocess = None
     pretrained = None
     if spec.get("modality") in ("visual", "both"):
+        from rig.features import run_preprocess
         from rig.models.backbones import build_backbone
+        try:
+            preprocess, _ = run_preprocess(merged.get("backbone"))
+        except UserError as err:
+            raise MonitorError(str(err)) from None
         name = _find(merged, "backbone.name", "backbone", default="resnet34")
         want_id = _find(merged, "backbone.weights_id", "backbone_weights_id", "feature_key.weights_id")
         weights = backbone_weights or _find(merged, "backbone.weights", "backbone_weights", default=None)
@@ -183,7 +190,7 @@ def load_run(run_dir: str | Path, backbone_weights: str | None = None) -> Monito
                                f"{spec.get('n_sensors')} sensor(s)")
         tactile = TactileInput(sensors)
     return MonitorParts(model=model, spec=spec, backbone=backbone, tactile_encoder=tactile, seq_len=seq_len,
-                        threshold=threshold, source=str(run), pretrained=pretrained)
+                        threshold=threshold, preprocess=preprocess, source=str(run), pretrained=pretrained)
 
 
 # --------------------------------------------------------------------------------------- backbone runners
@@ -249,6 +256,49 @@ def _runner_candidates(backbone: nn.Module, example: torch.Tensor, mode: str) ->
     onnx = onnx_runner(backbone, example)
     if onnx is not None:
         cands.append(("onnxruntime fp32", onnx))
+    return cands
+
+
+class _UsedInputs(nn.Module):
+    """model(visual, tactile) as a module of only the inputs its modality uses (torch.jit.trace takes no None)."""
+
+    def __init__(self, model: nn.Module, visual: bool, tactile: bool):
+        super().__init__()
+        self.model, self.visual, self.tactile = model, visual, tactile
+
+    def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+        return self.model(xs[0] if self.visual else None, xs[-1] if self.tactile else None)
+
+
+HEAD_MAX_ABS_DIFF = 1e-4      # a compiled head further than this from eager (in logits) is refused
+
+
+def _head_candidates(model: nn.Module, window: tuple, mode: str) -> list[tuple[str, Callable]]:
+    """(name, fn(visual, tactile) -> logits) variants of the temporal heads for `mode`.
+
+    Why compile the heads: with the tactile CNN run on every frame of the window (its relative inputs change
+    with the window's first frame, so they cannot be cached per frame) and a dozen small convolutions, eager
+    PyTorch spends ~6 ms of Python dispatch on a 13-frame window; a traced, frozen graph does the same in ~2.7
+    ms (measured, cnn-mstcn/both, 1 thread), exactly (max |dlogit| 0 on this CPU). Only "fastest" uses it."""
+    cands = [("eager", lambda v, t: model(v, t))]
+    if mode != "fastest":
+        return cands
+    used = _UsedInputs(model, window[0] is not None, window[1] is not None).eval()
+    inputs = tuple(x for x in window if x is not None)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            frozen = torch.jit.freeze(torch.jit.trace(used, inputs, check_trace=False))
+            diff = float((frozen(*inputs) - model(*window)).abs().max())
+    except Exception as err:  # a head that cannot be traced simply is not a candidate
+        warnings.warn(f"jit trace of the temporal heads failed ({type(err).__name__}); running them eagerly",
+                      RuntimeWarning, stacklevel=3)
+        return cands
+    if not diff <= HEAD_MAX_ABS_DIFF:
+        warnings.warn(f"the jit-frozen heads differ from eager by {diff:.2e}; running them eagerly",
+                      RuntimeWarning, stacklevel=3)
+        return cands
+    cands.append(("jit-frozen", lambda v, t: frozen(*(x for x in (v, t) if x is not None))))
     return cands
 
 
@@ -326,13 +376,22 @@ class StreamingMonitor:
             torch.set_num_threads(int(threads))
         self.threads = torch.get_num_threads()
         if parts.preprocess is None and self.uses_visual:
-            from rig.models.backbones import imagenet_preprocess
-            parts.preprocess = imagenet_preprocess
+            from rig.models.backbones import image_preprocess
+            parts.preprocess = image_preprocess()[0]
         self.speed_table: list[tuple[str, float]] = []
         self.backend = "no visual backbone"
+        self.image_size: tuple[int, int] | None = None     # the backbone's input (width, height)
         self._run_backbone: Callable | None = None
         if self.uses_visual:
             self._prepare_backbone()
+            if self.backend.startswith("onnxruntime"):
+                # ONNX Runtime keeps its own `threads` workers for the backbone; torch is left the small heads,
+                # which gain nothing from a second thread and, beside a busy recorder, lose to its spin-waits
+                # (measured: heads p95 4.6 -> 57 ms with 2 torch threads while the other core was busy)
+                torch.set_num_threads(1)
+        self.head_backend = "eager"
+        self._run_heads: Callable = self.model
+        self._prepare_heads()
         self._vis: collections.deque = collections.deque(maxlen=self.seq_len)
         self._tac: collections.deque = collections.deque(maxlen=self.seq_len)
         self._above = 0
@@ -342,6 +401,7 @@ class StreamingMonitor:
     # ------------------------------------------------------------------------------------------ set-up
     def _prepare_backbone(self) -> None:
         example = self.parts.preprocess(np.zeros((1, 240, 320, 3), dtype=np.uint8))
+        self.image_size = (int(example.shape[-1]), int(example.shape[-2]))
         cands = _runner_candidates(self.parts.backbone.eval(), example, self.mode)
         if len(cands) == 1:
             self.backend, self._run_backbone = cands[0]
@@ -350,6 +410,20 @@ class StreamingMonitor:
         self.speed_table = [(name, ms) for name, _, ms in timed]
         name, fn, _ = min(timed, key=lambda c: c[2])
         self.backend, self._run_backbone = name, fn
+
+    def _prepare_heads(self) -> None:
+        gen = torch.Generator().manual_seed(0)
+        vis = tac = None
+        if self.uses_visual:
+            vis = torch.randn(1, self.seq_len, int(self.spec["visual_dim"]), generator=gen)
+        if self.uses_tactile:
+            tac = torch.randn(1, self.seq_len, int(self.spec.get("n_sensors", 2)), 3, 4, 4, generator=gen)
+        cands = _head_candidates(self.model, (vis, tac), self.mode)
+        if len(cands) > 1:
+            timed = [(name, fn, _time_runner(lambda xs, fn=fn: fn(*xs), (vis, tac))) for name, fn in cands]
+            self.speed_table += [(f"heads {name}", ms) for name, _, ms in timed]
+            cands = [min(timed, key=lambda c: c[2])[:2]]
+        self.head_backend, self._run_heads = cands[0]
 
     isolation = "thread"          # runs in the caller's process (rig.monitor.process: "process")
 
@@ -361,8 +435,11 @@ class StreamingMonitor:
     @property
     def description(self) -> str:
         bb = getattr(self.parts.backbone, "name", type(self.parts.backbone).__name__) if self.uses_visual else "-"
+        if self.image_size is not None:
+            bb += f" at {self.image_size[0]}x{self.image_size[1]}"
         return (f"{self.spec.get('arch')}/{self.spec.get('modality')} T={self.seq_len} backbone {bb} "
-                f"[{self.backend}], {self.threads} thread(s), slip if p>={self.threshold:g} x{self.confirm}")
+                f"[{self.backend}], heads [{self.head_backend}], {self.threads} thread(s), "
+                f"slip if p>={self.threshold:g} x{self.confirm}")
 
     # ----------------------------------------------------------------------------------------- per frame
     def reset(self, baseline: np.ndarray | None = None) -> None:
@@ -419,7 +496,7 @@ class StreamingMonitor:
 
     def p_slip_window(self, vis: torch.Tensor | None, tac: torch.Tensor | None) -> float:
         with torch.no_grad():
-            logits = self.model(vis, tac)
+            logits = self._run_heads(vis, tac)
         return float(torch.softmax(logits.float(), dim=1)[0, SLIP_CLASS])
 
     def push(self, image: np.ndarray | None, tactile_raw: np.ndarray | None) -> StepResult:

@@ -43,7 +43,8 @@ def _child(conn, source, kwargs: dict) -> None:
         return
     conn.send(("ready", {"description": mon.description, "backend": mon.backend, "threshold": mon.threshold,
                          "confirm": mon.confirm, "seq_len": mon.seq_len, "threads": mon.threads, "mode": mon.mode,
-                         "speed_table": mon.speed_table, "pretrained": mon.pretrained}))
+                         "speed_table": mon.speed_table, "pretrained": mon.pretrained,
+                         "image_size": mon.image_size}))
     while True:
         try:
             msg = conn.recv()
@@ -110,6 +111,7 @@ class MonitorProcess:
         self.mode = info["mode"]
         self.speed_table = list(info["speed_table"])
         self.pretrained = info["pretrained"]
+        self.image_size = None if info["image_size"] is None else tuple(info["image_size"])
 
     # ------------------------------------------------------------------------------------- messaging
     def _send(self, msg) -> None:
