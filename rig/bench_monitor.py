@@ -242,6 +242,8 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
     from rig.monitor.engine import load_run
 
     out = out or sys.stdout
+    # The same threads for every row: a fastest-mode monitor in this process leaves torch at 1 thread.
+    monitor_threads = int(threads or torch.get_num_threads())
     cfg = load_config(config)
     if model is not None:
         parts_by_config = {}
@@ -276,7 +278,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
                     for mode in modes:
                         print(f"bench monitor: {bb} {mode} ({isolation}): {seconds:g} s of recording ...", file=out,
                               flush=True)
-                        row, trials = run_config(rig, cfg, parts, mode, seconds, scratch, threads,
+                        row, trials = run_config(rig, cfg, parts, mode, seconds, scratch, monitor_threads,
                                                  f"{bb}-{mode}-{isolation}", isolation=isolation, source=sources[bb],
                                                  keep_frames=(mode == modes[0] and isolation == isolations[0]))
                         kept.setdefault(bb, []).extend(trials)
@@ -286,12 +288,12 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
             for bb, trials in kept.items():
                 if trials:
                     print(f"bench monitor: {bb}: fastest vs fp32 on the recorded frames ...", file=out, flush=True)
-                    agreement[bb] = replay_agreement(parts_by_config[bb], trials, threads)
+                    agreement[bb] = replay_agreement(parts_by_config[bb], trials, monitor_threads)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     lines = [f"## rig bench monitor", "",
              f"Machine: {cpu_model()}, {os.cpu_count()} cores; torch {torch.__version__}, "
-             f"{torch.get_num_threads()} threads; native bf16: {_bf16()}.",
+             f"monitor threads {monitor_threads}; native bf16: {_bf16()}.",
              f"Model: {model_note}.",
              f"Simulated rig at real-time speed, object {object_used}, camera {cfg['camera']['fps']} Hz, "
              f"grasp-lift trials recorded to "

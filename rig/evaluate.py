@@ -145,7 +145,7 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
     timing_bank, timing_probs = bank, probs
     if any(t.get("slip_visible_frame") is not None for t in ds.trials(split)):
         # Training left out slip windows from before the slip showed; the monitor sees them all.
-        timing_bank = WindowBank(every_lift_window(ds), split, cache, spec["modality"] != "visual", tactile_cache)
+        timing_bank = bank.select(every_lift_window(ds).windows(split))
         timing_probs, _ = predict(model, timing_bank, ctx.device)
     timing = decision_timing(ds.data_dir, ds.trials(split), timing_bank.trials, timing_bank.starts,
                              timing_probs[:, SLIP_CLASS].tolist(), ds.seq_len)

@@ -25,6 +25,7 @@ is the fastest setting whose validation loss kept falling smoothly. Re-check on 
 """
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
@@ -227,8 +228,13 @@ class WindowBank:
                 tac.append(handler.load(read_trial(ds.data_dir / t["path"]), ds.sensors)[first:last + 1])
         self.visual = torch.from_numpy(np.concatenate(vis)) if vis else None
         self.tactile = torch.from_numpy(np.concatenate(tac)) if tac else None
-        windows = ds.windows(split)
-        steps = torch.arange(ds.seq_len)
+        self.seq_len = ds.seq_len
+        self._offsets = offsets
+        self._set_windows(ds.windows(split))
+
+    def _set_windows(self, windows: list[dict]) -> None:
+        offsets = self._offsets
+        steps = torch.arange(self.seq_len)
         base = torch.tensor([offsets[w["trial"]][0] + w["start"] - offsets[w["trial"]][1] for w in windows])
         self.index = base[:, None] + steps[None, :]
         self.labels = torch.tensor([w["label"] for w in windows], dtype=torch.long)
@@ -236,6 +242,16 @@ class WindowBank:
         self.categories = [w["category"] for w in windows]
         self.trials = [w["trial"] for w in windows]
         self.starts = [w["start"] for w in windows]
+
+    def select(self, windows: list[dict]) -> "WindowBank":
+        """The same loaded inputs (shared, not copied) with other windows over the same trials' frames: one
+        load serves a lead-in dataset's windows and every lift window of its trials (rig evaluate)."""
+        other = copy.copy(self)
+        missing = sorted({w["trial"] for w in windows} - set(self._offsets))
+        if missing:
+            raise ValueError(f"windows of trials not loaded in this bank: {', '.join(missing[:3])}")
+        other._set_windows(windows)
+        return other
 
     def __len__(self) -> int:
         return len(self.labels)

@@ -93,15 +93,16 @@ def test_a_parts_factory_is_built_in_the_child():
 
     from rig.bench_monitor import _random_parts
     images, raw, base = _frames(14, seed=2)
-    factory = functools.partial(_random_parts, "resnet18", seq_len=13)
+    factory = functools.partial(_random_parts, "resnet18", seq_len=13, image_size="128x96")
     local = StreamingMonitor(factory(), mode="fp32", threads=1)
-    remote = MonitorProcess(factory, mode="fp32", threads=1)
+    remote = MonitorProcess(factory, mode="fastest", threads=1)     # its fastest backend and heads, same answers
     try:
+        assert local.image_size == remote.image_size == (128, 96)
         local.reset(base)
         remote.reset(base)
         for i in range(13):
             a, b = local.push(images[i], raw[i]), remote.push(images[i], raw[i])
-        assert a.p_slip is not None and b.p_slip == pytest.approx(a.p_slip, abs=1e-6)
+        assert a.p_slip is not None and b.p_slip == pytest.approx(a.p_slip, abs=1e-4)
     finally:
         remote.close()
 

@@ -198,3 +198,15 @@ def test_lead_in_dataset_trains_and_times_decisions_over_every_lift_window(tmp_p
     assert t["slip_trials"] == 2 and t["stable_trials"] == 2
     assert all(e["first_window_end"] == 0 for e in t["trials"])  # every trial scored from its first lift frame
     assert m["n"] == len(ds.windows("test"))                    # the metrics stay on the dataset's windows
+    # one load serves both window sets: the selected bank is what a bank built over every lift window holds
+    from rig.evaluate import every_lift_window
+    from rig.train import WindowBank
+    bank = WindowBank(ds, "test", None, True)
+    every = every_lift_window(ds)
+    sel, built = bank.select(every.windows("test")), WindowBank(every, "test", None, True)
+    ids = torch.arange(len(built))
+    assert len(sel) == len(built) > len(bank) and sel.tactile is bank.tactile
+    assert all(torch.equal(a, b) for a, b in zip(sel.batch(ids, "cpu")[1:], built.batch(ids, "cpu")[1:]))
+    assert sel.trials == built.trials and sel.starts == built.starts
+    with pytest.raises(ValueError, match="not loaded"):
+        bank.select(every.windows("train"))

@@ -50,6 +50,8 @@ __all__ = [
     "imagenet_preprocess",
     "parse_image_size",
     "preprocess_id",
+    "resize_frame",
+    "resize_of",
 ]
 
 INPUT_SIZE = 224
@@ -100,6 +102,26 @@ def image_preprocess(size=DEFAULT_IMAGE_SIZE):
     return functools.partial(imagenet_preprocess, size=(w, h)), preprocess_id((w, h))
 
 
+def resize_frame(frame: np.ndarray, size) -> np.ndarray:
+    """One uint8 (H, W, 3) frame at `size` = (width, height), cv2.INTER_AREA: the resize of
+    imagenet_preprocess, which leaves a frame already at `size` as it is. A monitor process gets its frames
+    resized by the parent this way (a 128x96 frame is 37 KB to ship instead of 0.9 MB), with identical results."""
+    width, height = size
+    if frame.shape[:2] == (height, width):
+        return frame
+    return cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
+
+
+def resize_of(preprocess) -> tuple[int, int] | None:
+    """The (width, height) a preprocessing function resizes frames to first when it is imagenet_preprocess (bare
+    or from image_preprocess); None for any other function, whose first step is unknown."""
+    if preprocess is imagenet_preprocess:
+        return DEFAULT_IMAGE_SIZE
+    if isinstance(preprocess, functools.partial) and preprocess.func is imagenet_preprocess and not preprocess.args:
+        return tuple(preprocess.keywords.get("size", DEFAULT_IMAGE_SIZE))
+    return None
+
+
 def imagenet_preprocess(batch_uint8_rgb: np.ndarray, size=DEFAULT_IMAGE_SIZE) -> torch.Tensor:
     """(N, H, W, 3) uint8 RGB frames -> (N, 3, height, width) float32 ImageNet-normalised tensor.
 
@@ -117,9 +139,7 @@ def imagenet_preprocess(batch_uint8_rgb: np.ndarray, size=DEFAULT_IMAGE_SIZE) ->
     width, height = size
     out = np.empty((arr.shape[0], height, width, 3), dtype=np.float32)
     for i, frame in enumerate(arr):
-        if frame.shape[:2] != (height, width):
-            frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
-        out[i] = frame
+        out[i] = resize_frame(frame, size)
     out *= 1.0 / 255.0
     out -= IMAGENET_MEAN
     out /= IMAGENET_STD

@@ -381,6 +381,7 @@ class StreamingMonitor:
         self.speed_table: list[tuple[str, float]] = []
         self.backend = "no visual backbone"
         self.image_size: tuple[int, int] | None = None     # the backbone's input (width, height)
+        self.frame_resize: tuple[int, int] | None = None   # the preprocessing's first step, when it is a known resize
         self._run_backbone: Callable | None = None
         if self.uses_visual:
             self._prepare_backbone()
@@ -400,8 +401,10 @@ class StreamingMonitor:
 
     # ------------------------------------------------------------------------------------------ set-up
     def _prepare_backbone(self) -> None:
+        from rig.models.backbones import resize_of
         example = self.parts.preprocess(np.zeros((1, 240, 320, 3), dtype=np.uint8))
         self.image_size = (int(example.shape[-1]), int(example.shape[-2]))
+        self.frame_resize = resize_of(self.parts.preprocess)
         cands = _runner_candidates(self.parts.backbone.eval(), example, self.mode)
         if len(cands) == 1:
             self.backend, self._run_backbone = cands[0]

@@ -3,8 +3,9 @@
 Why a process: in one process, the recorder's Python threads (camera queue, CAN reader, JPEG writer, and on the
 simulated rig the simulator itself) and the monitor take turns on one interpreter lock. Measured with the
 simulated rig (docs/BENCHMARKS.md): the same ONNX EfficientNet-Lite0 took 15-21 ms per frame alone but 60 ms
-beside the simulator in one process. A child process computes on its own core; the parent only pickles one
-frame (0.9 MB) per push and waits on a pipe with the GIL released.
+beside the simulator in one process. A child process computes on its own core; the parent resizes each frame
+to the backbone's input (cv2 releases the GIL; the child's preprocessing would do the same resize first), pickles
+it (37 KB at 128x96) and waits on a pipe with the GIL released.
 
 `MonitorProcess` offers what MonitorWorker uses of a StreamingMonitor (push, hold, reset, description, backend,
 threshold, seq_len, ...), so the worker's drop-oldest queue, skip counting, records and failure policy are the
@@ -21,6 +22,7 @@ import time
 
 import numpy as np
 
+from rig.models.backbones import resize_frame
 from rig.monitor.engine import MonitorError, StepResult
 
 START_TIMEOUT_S = 180.0         # loading a run and timing the fastest-mode candidates (ONNX export included)
@@ -44,7 +46,7 @@ def _child(conn, source, kwargs: dict) -> None:
     conn.send(("ready", {"description": mon.description, "backend": mon.backend, "threshold": mon.threshold,
                          "confirm": mon.confirm, "seq_len": mon.seq_len, "threads": mon.threads, "mode": mon.mode,
                          "speed_table": mon.speed_table, "pretrained": mon.pretrained,
-                         "image_size": mon.image_size}))
+                         "image_size": mon.image_size, "frame_resize": mon.frame_resize}))
     while True:
         try:
             msg = conn.recv()
@@ -112,6 +114,7 @@ class MonitorProcess:
         self.speed_table = list(info["speed_table"])
         self.pretrained = info["pretrained"]
         self.image_size = None if info["image_size"] is None else tuple(info["image_size"])
+        self.frame_resize = None if info["frame_resize"] is None else tuple(info["frame_resize"])
 
     # ------------------------------------------------------------------------------------- messaging
     def _send(self, msg) -> None:
@@ -141,6 +144,8 @@ class MonitorProcess:
 
     # ------------------------------------------------------------------------ the StreamingMonitor calls
     def push(self, image: np.ndarray | None, tactile_raw: np.ndarray | None) -> StepResult:
+        if image is not None and self.frame_resize is not None:
+            image = resize_frame(np.asarray(image), self.frame_resize)   # the child's own first step, done here
         self._send(("push", None if image is None else np.ascontiguousarray(image),
                     None if tactile_raw is None else np.asarray(tactile_raw)))
         msg = self._receive(self.frame_timeout_s, "a frame")
