@@ -51,6 +51,7 @@ class BenchRow:
     recording_dropped: int
     seconds: float
     latency_ms: list = field(default_factory=list)
+    own_latency_ms: list = field(default_factory=list)    # hand-off to the monitor -> decision
     compute_ms: list = field(default_factory=list)
     trials: int = 0
     slip_delays_frames: list = field(default_factory=list)   # simulator slip onset -> first slip decision
@@ -125,7 +126,8 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
     widths = _widths(spec, cfg)
     size = getattr(monitor, "image_size", None)
     row = BenchRow(parts.backbone.name if parts.backbone is not None else "-",
-                   f"{size[0]}x{size[1]}" if size else "-", mode, monitor.backend, isolation, 0, 0, 0, 0, 0.0)
+                   f"{size[0]}x{size[1]}" if size else "-", mode,
+                   f"{monitor.backend}, heads {monitor.head_backend}", isolation, 0, 0, 0, 0, 0.0)
     kept = []
     try:
         k = 0
@@ -144,6 +146,7 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
             row.skipped += worker.trial_skipped
             row.recording_dropped += int(res.recording.sync.get("dropped", 0) or 0)
             row.latency_ms += [r.latency_ms for r in recs]
+            row.own_latency_ms += [r.latency_ms - r.handoff_ms for r in recs]
             row.compute_ms += [r.compute_ms for r in recs]
             row.seconds += res.recording.t_stop - res.recording.t_start
             first = summary.get("first_active_slip_t")
@@ -197,13 +200,15 @@ def replay_agreement(parts, trial_dirs: list, threads: int | None, max_frames: i
 
 
 def format_table(rows: list[BenchRow]) -> list[str]:
-    head = ("| backbone | input | mode | backend chosen | runs in | latency p50 ms | p95 ms | max ms | compute p50 ms | "
-            "rate Hz | frames | skipped | recording lost | trials | slip delay median (frames) | missed / false slips |")
-    lines = [head, "|" + "---|" * 16]
+    head = ("| backbone | input | mode | backend chosen | runs in | latency p50 ms | p95 ms | max ms | "
+            "monitor's own p95 ms | compute p50 ms | rate Hz | frames | skipped | recording lost | trials | "
+            "slip delay median (frames) | missed / false slips |")
+    lines = [head, "|" + "---|" * 17]
     for r in rows:
         where = "own process" if r.isolation == "process" else "recorder's process"
-        lines.append(f"| {r.backbone} | {r.image_size} | {r.mode} | {r.backend} | {where} | {r.pct(r.latency_ms, 50):.1f} | "
-                     f"{r.pct(r.latency_ms, 95):.1f} | {max(r.latency_ms) if r.latency_ms else float('nan'):.1f} | "
+        lines.append(f"| {r.backbone} | {r.image_size} | {r.mode} | {r.backend} | {where} | "
+                     f"{r.pct(r.latency_ms, 50):.1f} | {r.pct(r.latency_ms, 95):.1f} | "
+                     f"{max(r.latency_ms) if r.latency_ms else float('nan'):.1f} | {r.pct(r.own_latency_ms, 95):.1f} | "
                      f"{r.pct(r.compute_ms, 50):.1f} | {r.rate_hz:.1f} | {r.frames_recorded} | {r.skipped} | "
                      f"{r.recording_dropped} | {r.trials} | {r.pct(r.slip_delays_frames, 50):.1f} | "
                      f"{r.missed_slips}/{r.slipping_trials} / {r.false_slips}/{r.stable_trials} |")
@@ -308,7 +313,9 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
             lines.append(f"| {bb} | {a['fast_backend']} | {a['frames']} | {a['max_dp']:.2e} | {a['mean_dp']:.2e} | "
                          f"{a['decisions_differ_pct']:.2f} |")
         lines.append("")
-    lines += ["Latency: camera frame's host time to the decision, on the rig clock. Skipped: frames the monitor "
+    lines += ["Latency: camera frame's host time to the decision, on the rig clock; the monitor's own: from the "
+              "recorder handing the frame over to the decision (the rest is the driver's crop and resize and the "
+              "recorder's hand-off, paid with or without a monitor). Skipped: frames the monitor "
               "never ran (its queue keeps only the newest). Recording lost: frames the recording dropped. Slip delay: "
               "simulator slip onset to the first slip decision in the lift (capture time), in camera frames; "
               "missed = slipping trials without a decision, false = stable trials with one.", ""]

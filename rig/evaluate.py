@@ -187,6 +187,13 @@ def format_metrics(m: dict) -> str:
 
 # ------------------------------------------------------------------------------------------- comparison
 
+def _size_note(image_size) -> str:
+    """" @128x96" for a run trained at another input than the paper's 224x224 (runs before --image-size: none)."""
+    if not image_size or tuple(image_size) == (224, 224):
+        return ""
+    return f" @{image_size[0]}x{image_size[1]}"
+
+
 def compare_runs(runs: list) -> list[dict]:
     """One row per run: model, modality, backbone, kernels and the test metrics of its metrics.json."""
     rows = []
@@ -207,7 +214,8 @@ def compare_runs(runs: list) -> list[dict]:
             if spec["modality"] == "both":
                 kernels += "/" + ",".join(map(str, spec["fusion_kernels"]))
         rows.append({"run": run.name, "model": spec["arch"], "modality": spec["modality"],
-                     "backbone": "-" if not bb else bb["name"] + ("" if bb.get("pretrained") else " (random)"),
+                     "backbone": "-" if not bb else bb["name"] + _size_note(bb.get("image_size"))
+                                 + ("" if bb.get("pretrained") else " (random)"),
                      "kernels": kernels, "inputs": "relative" if spec.get("relative") else "absolute",
                      "accuracy": m["accuracy"], "precision": m["precision"],
                      "recall": m["recall"], "f1": m["f1"], "n": m["n"]})

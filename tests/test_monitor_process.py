@@ -112,3 +112,10 @@ def test_a_source_that_cannot_reach_the_child_is_a_clear_error():
     parts = _random_parts("resnet18", seq_len=2)             # weight-normed layers: refuses to pickle
     with pytest.raises(MonitorError, match="cannot start the monitor process"):
         MonitorProcess(parts)
+
+
+def test_bench_monitor_refuses_a_bad_input_size_before_it_starts(capsys):
+    from rig.cli import main
+    assert main(["bench", "monitor", "--image-sizes", "224x224,12x12", "--no-doc"]) == 2
+    err = capsys.readouterr().err
+    assert "--image-sizes" in err and "12x12" in err and len(err.strip().splitlines()) == 1

@@ -146,6 +146,10 @@ def test_log_only_never_acts_and_monitor_csv_goes_beside_the_trial(tmp_path):
     assert rows[0][5] == "" and rows[0][6] == ""           # window of 2 not full at the first frame
     assert [r[6] for r in rows[1:]] == ["0", "0", "1", "1", "1", "1"]
     assert float(rows[4][5]) == pytest.approx(0.8, abs=1e-3)
+    # the latency splits into the hand-off to the monitor and the monitor's own share
+    head = lines[0].split(",")
+    handoff, latency = head.index("handoff_ms"), head.index("latency_ms")
+    assert all(0.0 <= float(r[handoff]) <= float(r[latency]) for r in rows)
     # Without a writer in the context, monitor.csv is written after the commit.
     reflex2 = SlipReflex(_worker(), on_slip="log")
     try:

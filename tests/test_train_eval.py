@@ -144,7 +144,7 @@ def test_cli_end_to_end_640x480_and_compare(tmp_path, capsys, monkeypatch):
     assert "--image-size" in capsys.readouterr().err and not (tmp_path / "r5").exists()
     assert run_cli(["evaluate", "--compare", str(tmp_path / "r1"), str(tmp_path / "r2")], monkeypatch) == 0
     table = capsys.readouterr().out
-    assert "r1" in table and "cnn-lstm" in table and "resnet18 (random)" in table and "(paper)" in table
+    assert "r1" in table and "cnn-lstm" in table and "resnet18 @128x96 (random)" in table and "(paper)" in table
     rows = compare_runs([tmp_path / "r1", tmp_path / "r2"])
     assert f"{100 * rows[0]['accuracy']:.2f}" in format_table(rows)
     # bad input: one line on stderr, exit 2

@@ -588,6 +588,7 @@ class FrameItem:
     image: np.ndarray | None
     tactile: np.ndarray | None
     phase: str = ""             # the protocol phase of the frame, for the log
+    t_handoff: float = math.nan  # rig clock when acquisition handed it over (MonitorWorker.submit)
 
 
 @dataclass(frozen=True)
@@ -610,14 +611,16 @@ class FrameRecord:
     slip: bool | None
     skipped_before: int         # frames that never reached the monitor since the previous record
     phase: str = ""
+    handoff_ms: float = math.nan  # capture -> handed to the monitor (the driver's and the recorder's share)
 
     CSV_COLUMNS = ("frame", "t_capture", "t_decision", "latency_ms", "compute_ms", "p_slip", "slip",
-                   "skipped_before", "phase")
+                   "skipped_before", "phase", "handoff_ms")
 
     def csv_row(self) -> list[str]:
         return [str(self.frame), f"{self.t_capture:.6f}", f"{self.t_decision:.6f}", f"{self.latency_ms:.3f}",
                 f"{self.compute_ms:.3f}", "" if self.p_slip is None else f"{self.p_slip:.6f}",
-                "" if self.slip is None else str(int(self.slip)), str(self.skipped_before), self.phase]
+                "" if self.slip is None else str(int(self.slip)), str(self.skipped_before), self.phase,
+                "" if math.isnan(self.handoff_ms) else f"{self.handoff_ms:.3f}"]
 
 
 def records_csv(records: list[FrameRecord]) -> str:
@@ -685,7 +688,7 @@ class MonitorWorker:
         """Hand one frame to the monitor; returns at once (drops the oldest queued frame when full)."""
         if self.failed:
             return
-        self.queue.put(FrameItem(int(index), float(t_capture), image, tactile, phase))
+        self.queue.put(FrameItem(int(index), float(t_capture), image, tactile, phase, self._now()))
 
     def new_trial(self, baseline: np.ndarray | None = None, trial: str = "") -> None:
         """Reset the window and the log for a new trial (queued, so it takes effect in order with the frames;
@@ -772,7 +775,7 @@ class MonitorWorker:
         compute_ms = (time.perf_counter() - t0) * 1e3
         t_dec = self._now()
         rec = FrameRecord(item.index, item.t_capture, t_dec, (t_dec - item.t_capture) * 1e3, compute_ms,
-                          res.p_slip, res.slip, gap, item.phase)
+                          res.p_slip, res.slip, gap, item.phase, (item.t_handoff - item.t_capture) * 1e3)
         with self._lock:
             self.records.append(rec)
             self.skipped += gap

@@ -15,6 +15,7 @@ pipe). Every wait on it is bounded: start-up by `start_timeout_s`, each frame by
 """
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
 import signal
 import threading
@@ -43,10 +44,15 @@ def _child(conn, source, kwargs: dict) -> None:
     except Exception as err:             # reported to the parent, which raises it as a MonitorError
         conn.send(("error", str(err) if isinstance(err, MonitorError) else _one_line(err)))
         return
+    # Everything built so far (torch, the model, the ONNX session) lives as long as the child: keep it out of
+    # the garbage collector's scans so that no collection of it lands inside a frame (child p95 26.1 -> 24.9 ms
+    # at 128x96 beside the simulated rig: within the noise there, free everywhere).
+    gc.freeze()
     conn.send(("ready", {"description": mon.description, "backend": mon.backend, "threshold": mon.threshold,
                          "confirm": mon.confirm, "seq_len": mon.seq_len, "threads": mon.threads, "mode": mon.mode,
                          "speed_table": mon.speed_table, "pretrained": mon.pretrained,
-                         "image_size": mon.image_size, "frame_resize": mon.frame_resize}))
+                         "image_size": mon.image_size, "frame_resize": mon.frame_resize,
+                         "head_backend": mon.head_backend}))
     while True:
         try:
             msg = conn.recv()
@@ -106,6 +112,7 @@ class MonitorProcess:
         info = msg[1]
         self.description = info["description"] + " [own process]"
         self.backend = info["backend"]
+        self.head_backend = info["head_backend"]
         self.threshold = float(info["threshold"])
         self.confirm = int(info["confirm"])
         self.seq_len = int(info["seq_len"])
