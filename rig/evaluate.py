@@ -97,8 +97,8 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
     """Metrics of RUN's best checkpoint on DATASET's split; writes RUN/metrics.json (metrics_<split>.json for
     another split than test) and the confusion matrix PNG."""
     from rig.datasets import SPLITS, load_dataset
-    from rig.plots import plot_confusion
     from rig.features import run_preprocess
+    from rig.plots import plot_confusion
     from rig.train import Dist, WindowBank, load_backbone, pick_device, predict, prepare_features
 
     run = Path(run)

@@ -1,5 +1,5 @@
 """The slip reflex hook: log / stop at the first slip decision / regrasp up to the limit, monitor.csv, and a
-failing monitor that never disturbs the trial. A fake recorder feeds the real recorder Subscription; the model
+failing monitor that never disturbs the trial. A fake recorder calls the reflex's frame listener; the model
 is a stand-in whose p(slip) is written into the tactile reading, so the test decides when slip happens."""
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from torch import nn
 
 from drivers.types import ColorFrame, TactileSample
 from protocols.hooks import TrialContext
-from protocols.recorder import LiveFrame, Subscription
+from protocols.recorder import LiveFrame
 from rig.monitor.engine import MonitorError, MonitorParts, MonitorWorker, StreamingMonitor
 from rig.monitor.reflex import MONITOR_CSV, SlipReflex
 
@@ -42,15 +42,16 @@ def _worker(model=None, **kw):
 
 
 class FakeRecorder:
+    """The recorder's listener interface (protocols.recorder.Recorder.listen) without devices."""
+
     def __init__(self):
-        self.subs = []
+        self.listeners = []
         self.clock = SimpleNamespace(now=time.monotonic)
         self.devices = SimpleNamespace(tactile=SimpleNamespace(baseline=lambda: np.zeros((2, 4, 4, 3))))
 
-    def subscribe(self, maxsize=8):
-        sub = Subscription(maxsize=64)
-        self.subs.append(sub)
-        return sub
+    def listen(self, callback):
+        self.listeners.append(callback)
+        return lambda: self.listeners.remove(callback)
 
 
 class Writer:
@@ -78,7 +79,8 @@ def _run_trial(reflex, script, ctx=None):
     actions = []
     for i, (p, phase) in enumerate(script):
         item = _live(i, p, phase)
-        rec.subs[0].put(item)
+        for callback in list(rec.listeners):
+            callback(item)
         # Let the worker catch up, as the routine's 10 ms polls would between frames.
         deadline = time.monotonic() + 2.0
         while time.monotonic() < deadline and not reflex.worker.failed and \
@@ -86,9 +88,8 @@ def _run_trial(reflex, script, ctx=None):
             time.sleep(0.001)
         time.sleep(0.002)
         actions.append(reflex.on_frame(ctx, item.row))
-    for sub in rec.subs:
-        sub.close()
     meta = reflex.on_trial_end(ctx)
+    assert rec.listeners == []                           # the reflex stops listening at the trial's end
     return ctx, actions, meta
 
 

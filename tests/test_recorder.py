@@ -1,5 +1,6 @@
 """Recorder: one row per camera frame, nearest tactile pairing with exact ages, phases on the clock, drop
-counting, backlog discarded, a drop-oldest subscriber queue that never stalls recording; sync report limits."""
+counting, backlog discarded, a drop-oldest subscriber queue and frame listeners that never stall recording; sync
+report limits."""
 from __future__ import annotations
 
 import numpy as np
@@ -80,6 +81,33 @@ def test_a_subscriber_that_never_reads_loses_old_frames_not_the_recording():
     items = sub.drain()
     assert [it.row["frame"] for it in items] == [len(r.rows) - 2, len(r.rows) - 1]
     assert items[-1].frame.image.shape == (480, 640, 3)
+
+
+def test_listeners_get_every_frame_in_order_and_a_failing_one_is_dropped_not_the_recording():
+    seen, bad_calls, late = [], [], []
+
+    def bad(item):
+        bad_calls.append(item.row["frame"])
+        raise RuntimeError("consumer bug")
+
+    def mid(devices, rec):
+        stop_late = rec.listen(lambda item: late.append(item.row["frame"]))
+        stop_late()                                   # stopped at once: hears at most the frame in flight
+
+    devices, scene = make_rig(speed=5.0)
+    rec = Recorder(devices, fast_config())
+    rec.listen(lambda item: seen.append((item.row["frame"], item.frame.image.shape)))
+    rec.listen(bad)
+    rec.start()
+    devices.clock.sleep(0.5)
+    mid(devices, rec)
+    devices.clock.sleep(0.5)
+    r = rec.stop()
+    assert len(r.rows) >= 28 and r.sync["dropped"] == 0
+    assert [f for f, _ in seen] == list(range(len(r.rows))) and seen[0][1] == (480, 640, 3)
+    assert bad_calls == [0]                           # removed after its first failure
+    assert len(r.sync["listener_errors"]) == 1 and "consumer bug" in r.sync["listener_errors"][0]
+    assert len(late) <= 1
 
 
 def test_subscription_get_is_bounded():

@@ -1,8 +1,9 @@
 """The slip reflex: the live monitor as a protocols hook (`rig collect --monitor RUN --on-slip log|stop|regrasp`).
 
-How it plugs in (protocols/hooks.py): at `on_trial_start` it subscribes to the trial's recorder (a bounded
-drop-oldest queue: the recorder never waits for us) and a feeder thread hands each live frame (image, latest
-reading of each sensor, phase) to a MonitorWorker, which runs the model in its own thread. `on_frame`, called
+How it plugs in (protocols/hooks.py): at `on_trial_start` it listens to the trial's recorder
+(`Recorder.listen`): in the camera thread, each live frame (image, latest reading of each sensor, phase) goes
+straight into the MonitorWorker's drop-oldest queue (the recorder never waits for us), and the worker runs the
+model in its own thread (or its own process). `on_frame`, called
 by the grasp routine from its own thread, only reads the decisions the worker has made so far and answers:
 
 * log: never acts; every slip decision is still logged as an event.
@@ -23,7 +24,6 @@ recorded and committed as usual, and the collection ends with a one-line error.
 """
 from __future__ import annotations
 
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +48,7 @@ class SlipReflex(Hooks):
 
     def __init__(self, worker: MonitorWorker, on_slip: str = "log", *, regrasp_step_mm: float = 2.0,
                  max_regrasps: int = 3, refractory_frames: int = 6, active_phases: tuple[str, ...] = ("lift",),
-                 drain_timeout_s: float = 2.0, subscribe_size: int = 2):
+                 drain_timeout_s: float = 2.0):
         if on_slip not in ON_SLIP:
             raise MonitorError(f"--on-slip {on_slip!r}: choose one of {', '.join(ON_SLIP)}")
         if regrasp_step_mm <= 0 or max_regrasps < 0:
@@ -60,7 +60,6 @@ class SlipReflex(Hooks):
         self.refractory_frames = int(refractory_frames)
         self.active_phases = tuple(active_phases)
         self.drain_timeout_s = drain_timeout_s
-        self.subscribe_size = subscribe_size
         self.events: list[dict] = []
         self.pending_csv: str | None = None
         self.trials: list[dict] = []            # one summary per finished trial
@@ -68,8 +67,7 @@ class SlipReflex(Hooks):
         self._stopped = False
         self._regrasps = 0
         self._last_action_frame: int | None = None
-        self._feeder: threading.Thread | None = None
-        self._sub = None
+        self._stop_listening = None
         self._phase_of: dict[int, str] = {}
         self._started = False
         self._closing = False
@@ -106,24 +104,16 @@ class SlipReflex(Hooks):
                 baseline = None
         self.worker.new_trial(baseline, ctx.trial_label)
         if recorder is not None:
-            self._sub = recorder.subscribe(maxsize=self.subscribe_size)
-            self._feeder = threading.Thread(target=self._feed, args=(self._sub,), name="slip-monitor-feed",
-                                            daemon=True)
-            self._feeder.start()
+            self._stop_listening = recorder.listen(self._hand_over)
 
-    def _feed(self, sub) -> None:
-        """Recorder subscription -> worker queue (both drop the oldest; this thread only copies references)."""
-        while True:
-            item = sub.get(timeout=0.5)
-            if item is None:
-                if sub.closed:
-                    return
-                continue
-            tac = tactile_from_live(item.tactile)
-            if tac is None:
-                continue
-            row = item.row
-            self.worker.submit(row["frame"], item.frame.t_host, item.frame.image, tac, row.get("phase", ""))
+    def _hand_over(self, item) -> None:
+        """A new recorder frame -> the worker's drop-oldest queue. Runs in the recorder's camera thread, so it
+        only copies references and never waits (MonitorWorker.submit)."""
+        tac = tactile_from_live(item.tactile)
+        if tac is None:
+            return
+        row = item.row
+        self.worker.submit(row["frame"], item.frame.t_host, item.frame.image, tac, row.get("phase", ""))
 
     def on_frame(self, ctx: TrialContext, row: dict) -> str | None:
         if self.worker.failed:
@@ -179,11 +169,9 @@ class SlipReflex(Hooks):
                                + (f" ({detail})" if detail else "")])
 
     def on_trial_end(self, ctx: TrialContext) -> dict:
-        if self._feeder is not None:
-            if self._sub is not None:
-                self._sub.close()
-            self._feeder.join(timeout=self.drain_timeout_s)
-            self._feeder = None
+        if self._stop_listening is not None:
+            self._stop_listening()
+            self._stop_listening = None
         if not self.worker.failed:
             self.worker.wait_idle(self.drain_timeout_s)
         self._closing = True                     # decisions that came after the last served frame: logged
