@@ -296,7 +296,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
                     agreement[bb] = replay_agreement(parts_by_config[bb], trials, monitor_threads)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    lines = [f"## rig bench monitor", "",
+    lines = ["#### Output of `rig bench monitor`", "",
              f"Machine: {cpu_model()}, {os.cpu_count()} cores; torch {torch.__version__}, "
              f"monitor threads {monitor_threads}; native bf16: {_bf16()}.",
              f"Model: {model_note}.",
