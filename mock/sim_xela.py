@@ -170,14 +170,16 @@ class SimXela:
             drops = self._rng.random(N_TAXELS) < prob if prob > 0 else None
             ids = self.layout.ids(sensor)
             for k in range(N_TAXELS):
+                if k == 8 and errors:
+                    # injected bus errors arrive mid-reading, between taxel frames 7 and 8 (before the drop check:
+                    # a dropped frame 7 once swallowed them, and the driver never saw errors that were asked for)
+                    self._send_errors(errors, t + 7.5 * FRAME_S)
                 if k == drop_one or (drops is not None and drops[k]):
                     self.frames_dropped += 1
                     continue
                 self.bus.send(can.Message(timestamp=t + k * FRAME_S, arbitration_id=ids[k], is_extended_id=False,
                                           dlc=8, data=self.layout.encode_payload(counts[k])))
                 self.frames_sent += 1
-                if k == 7 and errors:
-                    self._send_errors(errors, t + (k + 0.5) * FRAME_S)
             self.readings_sent += 1
         finally:
             self.cpu_s += time.thread_time() - c0

@@ -268,6 +268,20 @@ def test_slip_moves_the_pressure_centre(sim_rig):
     assert on_pad.sum() >= 4 and np.corrcoef(tr[on_pad, 0], tr[on_pad, 1])[0, 1] < -0.9
 
 
+def test_error_frames_reach_the_bus_even_when_the_reading_around_them_is_lost(sim_rig):
+    """Every taxel frame dropped: the injected error frames still go out (a lost frame 7 used to swallow them)."""
+    clock, world, sim, drv = sim_rig
+    clock.wait_until(clock.now() + 0.05)
+    sim.drop_taxels(prob=1.0)
+    sim.error_frames(3)
+    clock.wait_until(clock.now() + 0.1)
+    assert sim.error_frames_sent == 3
+    deadline = time.monotonic() + 2.0
+    while drv.bus_counters["error_frames"] < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert drv.bus_counters["error_frames"] == 3
+
+
 def test_fault_injection_counted_by_the_driver(sim_rig):
     clock, world, sim, drv = sim_rig
     clock.wait_until(clock.now() + 0.1)
