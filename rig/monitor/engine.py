@@ -390,8 +390,6 @@ class StreamingMonitor:
                 # which gain nothing from a second thread and, beside a busy recorder, lose to its spin-waits
                 # (measured: heads p95 4.6 -> 57 ms with 2 torch threads while the other core was busy)
                 torch.set_num_threads(1)
-        self.head_backend = "eager"
-        self._run_heads: Callable = self.model
         self._prepare_heads()
         self._vis: collections.deque = collections.deque(maxlen=self.seq_len)
         self._tac: collections.deque = collections.deque(maxlen=self.seq_len)
