@@ -19,13 +19,22 @@ class Trapezoid:
     v_max: float
     a_max: float
 
+    def __post_init__(self):
+        # The physics steps at 500 Hz and asks every motion where it is; recomputing the norm and the phases
+        # on each call took ~12 % of a core while a lift was recorded (py-spy), so they are derived once here.
+        length = float(np.linalg.norm(self.end - self.start))
+        unit = (self.end - self.start) / length if length > 0 else np.zeros_like(self.start, dtype=float)
+        object.__setattr__(self, "_length", length)
+        object.__setattr__(self, "_unit", unit)
+        object.__setattr__(self, "_phase_times", self._solve_phases(length))
+
     @property
     def length(self) -> float:
-        return float(np.linalg.norm(self.end - self.start))
+        return self._length
 
-    def _phases(self) -> tuple[float, float, float]:
-        """(accel time, cruise time, peak speed)."""
-        d, v, a = self.length, self.v_max, self.a_max
+    def _solve_phases(self, d: float) -> tuple[float, float, float]:
+        """(accel time, cruise time, peak speed) for a path of length d."""
+        v, a = self.v_max, self.a_max
         t_acc = v / a
         d_acc = 0.5 * a * t_acc ** 2
         if 2 * d_acc >= d:          # triangular
@@ -35,9 +44,9 @@ class Trapezoid:
 
     @property
     def duration(self) -> float:
-        if self.length == 0:
+        if self._length == 0:
             return 0.0
-        t_acc, t_cruise, _ = self._phases()
+        t_acc, t_cruise, _ = self._phase_times
         return 2 * t_acc + t_cruise
 
     @property
@@ -46,10 +55,10 @@ class Trapezoid:
 
     def distance(self, t: float) -> tuple[float, float, float]:
         """(distance along the path, speed, acceleration) at time t."""
-        d = self.length
+        d = self._length
         if d == 0 or t <= self.t0:
             return 0.0, 0.0, 0.0
-        t_acc, t_cruise, v_peak = self._phases()
+        t_acc, t_cruise, v_peak = self._phase_times
         a = self.a_max
         tau = t - self.t0
         if tau < t_acc:
@@ -64,10 +73,10 @@ class Trapezoid:
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position, velocity, acceleration) vectors at time t."""
         s, v, a = self.distance(t)
-        if self.length == 0:
+        if self._length == 0:
             z = np.zeros_like(self.start)
             return self.start.copy(), z, z
-        u = (self.end - self.start) / self.length
+        u = self._unit
         return self.start + u * s, u * v, u * a
 
 
