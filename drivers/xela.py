@@ -388,6 +388,11 @@ class XelaSensors:
             return [s.copy() for s in self._stats]
 
     @property
+    def running(self) -> bool:
+        """Whether the reader thread has been started (and not stopped)."""
+        return self._running
+
+    @property
     def n_sensors(self) -> int:
         return self.layout.n_sensors
 

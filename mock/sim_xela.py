@@ -40,6 +40,7 @@ FRAME_S = 120e-6                # one 8-byte standard frame at 1 Mbit/s (111-135
 # SocketCAN error classes (CAN_ERR_TX_TIMEOUT, LOSTARB, CRTL, PROT, ACK): standard IDs that are also
 # uSPa44 taxel IDs (0x001 is row 0, col 3 of controller 1), which is exactly why decoders check them first.
 ERROR_FRAME_IDS = (0x001, 0x002, 0x004, 0x008, 0x020)
+READER_LEAD_READINGS = 2        # simulated time may lead the driver's reader by this many reading periods
 
 
 def virtual_bus_pair(channel: str | None = None) -> tuple[VirtualBus, VirtualBus]:
@@ -78,6 +79,7 @@ class SimXela:
         self._drop_count = 0
         self._pending_errors = 0
         self._t_started: float | None = None
+        self._t_first_sent: float | None = None   # simulated time of the first reading put on the bus
         self.readings_sent = 0
         self.frames_sent = 0
         self.frames_dropped = 0
@@ -94,6 +96,22 @@ class SimXela:
         for s in range(n):
             self._tasks.append(self.clock.every(period, lambda t, s=s: self._send_reading(s, t),
                                                 name=f"xela-{s}", phase_s=period * (s + 0.5) / n))
+
+    def attach_reader(self, driver, name: str = "tactile") -> None:
+        """Make simulated time wait for the tactile driver's reader (drivers.xela.XelaSensors) when it falls more
+        than two readings behind. Why so tight: the driver stamps each reading's host time when it decodes it,
+        so the clock's lead over the reader is an error in every stamp, and the recorder pairs frames with
+        readings (and the baseline averages them) by those stamps. Until the reader's first frame its own
+        position is unknown (None); a running reader is then held to the first reading sent, or at unlimited
+        speed the clock runs seconds ahead of it while it starts."""
+        period = 1.0 / self.rate_hz
+
+        def probe():
+            pos = driver.reader_position_s()
+            if pos is not None or self._t_first_sent is None or not driver.running:
+                return pos
+            return self._t_first_sent - period if driver.last_device_ms is None else None
+        self.clock.add_consumer(name, probe, max_lead_s=READER_LEAD_READINGS * period)
 
     def stop(self) -> None:
         for task in self._tasks:
@@ -181,6 +199,8 @@ class SimXela:
                                           dlc=8, data=self.layout.encode_payload(counts[k])))
                 self.frames_sent += 1
             self.readings_sent += 1
+            if self._t_first_sent is None:
+                self._t_first_sent = t
         finally:
             self.cpu_s += time.thread_time() - c0
 

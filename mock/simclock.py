@@ -104,9 +104,10 @@ class SimClock:
     def cancel(self, task: _Task) -> None:
         task.active = False
 
-    def add_consumer(self, name: str, probe: ConsumerProbe) -> None:
-        """`probe()` returns the simulated time a consumer has read up to, or None while it is idle."""
-        self._consumers[name] = probe
+    def add_consumer(self, name: str, probe: ConsumerProbe, max_lead_s: float | None = None) -> None:
+        """`probe()` returns the simulated time a consumer has read up to, or None while it is idle. Simulated
+        time never leads it by more than `max_lead_s` (default: the clock's)."""
+        self._consumers[name] = (probe, self.max_lead_s if max_lead_s is None else float(max_lead_s))
 
     def remove_consumer(self, name: str) -> None:
         self._consumers.pop(name, None)
@@ -132,12 +133,12 @@ class SimClock:
         return self._running and self._thread is not None and self._thread.is_alive()
 
     def _consumer_lag(self, t_next: float) -> bool:
-        for probe in list(self._consumers.values()):
+        for probe, max_lead_s in list(self._consumers.values()):
             try:
                 seen = probe()
             except Exception:       # a consumer that cannot answer must not stop the world
                 seen = None
-            if seen is not None and t_next - seen > self.max_lead_s:
+            if seen is not None and t_next - seen > max_lead_s:
                 return True
         return False
 

@@ -169,7 +169,7 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
             stack.callback(tactile.stop)
         # Simulated time waits for our drivers' reader threads rather than outrunning them (the simulated
         # camera registers its own reader).
-        clock.add_consumer("tactile", tactile.reader_position_s)
+        sim.xela.attach_reader(tactile)
     except BaseException:
         stack.close()
         raise

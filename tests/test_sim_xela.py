@@ -152,7 +152,7 @@ def sim_rig():
     tx, rx = virtual_bus_pair()
     sim = SimXela(world, clock, tx, seed=3)
     drv = XelaSensors(bus=rx, clock=clock, channel="sim")
-    clock.add_consumer("xela", drv.reader_position_s)
+    sim.attach_reader(drv)
     world.start()
     sim.start()
     drv.start()
@@ -224,8 +224,7 @@ def _lift_and_track(clock, world, drv, bl, seconds=1.8):
     # Hold simulated time to this sampler (unlimited speed would otherwise run ahead of a slow test thread
     # and leave too few samples of the early lift).
     seen = {"t": clock.now()}
-    lead, clock.max_lead_s = clock.max_lead_s, 0.08     # above the 0.05 s sampling step
-    clock.add_consumer("track", lambda: seen["t"])
+    clock.add_consumer("track", lambda: seen["t"], max_lead_s=0.08)     # above the 0.05 s sampling step
     try:
         world.arm.move_linear(up, 20.0, 200.0)
         t_end = clock.now() + seconds
@@ -238,7 +237,6 @@ def _lift_and_track(clock, world, drv, bl, seconds=1.8):
             track.append((world.snapshot().rel_disp_mm, _cop(d[..., 2])[0], d[..., 1].sum(), d[..., 2].sum()))
     finally:
         clock.remove_consumer("track")
-        clock.max_lead_s = lead
     return np.array(track)
 
 
@@ -313,7 +311,7 @@ def test_other_layouts_round_trip_through_the_simulator():
     layout = XelaLayout("XR1944", "be", [6, 3])
     sim = SimXela(world, clock, tx, layout=layout, rate_hz=50.0, seed=9)
     drv = XelaSensors(layout, bus=rx, clock=clock, rate_hz=50.0)
-    clock.add_consumer("xela", drv.reader_position_s)
+    sim.attach_reader(drv)
     try:
         world.start(); sim.start(); drv.start(); clock.start()
         clock.wait_until(1.0)
