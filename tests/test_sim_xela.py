@@ -294,6 +294,7 @@ def test_fault_injection_counted_by_the_driver(sim_rig):
     assert all(g.xyz[..., 0].min() > 30000 for g in got)
     sim.silence(0.5)
     clock.wait_until(clock.now() + 0.8)
+    _drain(drv, clock)          # a gap is counted at the first reading after it: read up to now
     assert all(st.dropped >= 45 for st in drv.stats)
     sim.silence_forever()
     clock.wait_until(clock.now() + 0.1)
