@@ -5,9 +5,9 @@ One thread owns simulated time. Devices register periodic tasks (camera at 30 Hz
 against the wall clock by `speed` (1.0 = real time, `math.inf` = as fast as the consumers allow).
 
 Consumers (the drivers' reader threads, wired in by the application) report how far they have read, in
-simulated seconds. When one falls more than `max_lead_s` behind, simulated time waits for it instead of
-running on: a slow machine makes the run take longer but never changes the data, so recordings look the same
-at any speed.
+simulated seconds. When one falls more than its `max_lead_s` behind (the clock's, unless it was given its own),
+simulated time waits for it instead of running on: a slow machine makes the run take longer but never changes
+the data, so recordings look the same at any speed.
 
 Every blocking call here is bounded: if simulated time stops advancing (scheduler stopped or wedged) for
 `stall_timeout_s` of wall time, `sleep` raises `SimStalled` rather than hanging the caller.
@@ -53,7 +53,7 @@ class SimClock:
         self._heap: list[_Task] = []
         self._order = itertools.count()
         self._cond = threading.Condition()
-        self._consumers: dict[str, ConsumerProbe] = {}
+        self._consumers: dict[str, tuple[ConsumerProbe, float]] = {}     # name -> (probe, max lead)
         self._thread: threading.Thread | None = None
         self._running = False
         self._error: BaseException | None = None

@@ -54,6 +54,23 @@ def test_time_waits_for_a_slow_consumer():
         clock.stop()
 
 
+def test_each_consumer_can_have_its_own_lead():
+    clock = SimClock(speed=math.inf, max_lead_s=1.0)
+    clock.every(0.005, lambda t: None, name="tick")
+    consumed = {"loose": 0.0, "tight": 0.0}
+    clock.add_consumer("loose", lambda: consumed["loose"])
+    clock.add_consumer("tight", lambda: consumed["tight"], max_lead_s=0.02)
+    clock.start()
+    try:
+        time.sleep(0.2)
+        assert clock.now() <= 0.02 + 0.006          # the tight one holds it, far inside the clock's 1 s
+        consumed["tight"] = 10.0
+        time.sleep(0.2)
+        assert 0.9 <= clock.now() <= 1.0 + 0.006    # now only the loose one, at the clock's default lead
+    finally:
+        clock.stop()
+
+
 def test_sleep_raises_when_simulated_time_stops():
     clock = SimClock(speed=math.inf, stall_timeout_s=0.3)
     t0 = time.monotonic()
