@@ -21,7 +21,8 @@ class Trapezoid:
 
     def __post_init__(self):
         # The physics steps at 500 Hz and asks every motion where it is; recomputing the norm and the phases
-        # on each call took ~12 % of a core while a lift was recorded (py-spy), so they are derived once here.
+        # 4-5 times a step cost the simulated rig's recording process 64.5 -> 59.0 % of a core (at() 30 -> 6 us),
+        # so they are derived once here.
         length = float(np.linalg.norm(self.end - self.start))
         unit = (self.end - self.start) / length if length > 0 else np.zeros_like(self.start, dtype=float)
         object.__setattr__(self, "_length", length)
