@@ -183,9 +183,9 @@ class SimD455(_SimSource):
 
     def attach_reader(self, camera: RealSenseCamera, name: str = "camera") -> None:
         """Make simulated time wait for `camera`'s reader thread when it falls behind (a slow machine must
-        never lose frames). The probe reports how far the reader has read, shifted so that the clock never
-        leads it by more than the driver's frame queue holds (librealsense drops the oldest frame when that
-        queue is full). Idle (None) when the reader has caught up or is not streaming."""
+        never lose frames). The probe reports how far the reader has read; the clock never leads it by more
+        than the driver's frame queue holds (librealsense drops the oldest frame when that queue is full), nor
+        by more than the clock's own lead. Idle (None) when the reader has caught up or is not streaming."""
         fps = self.fps
 
         def probe():
@@ -196,9 +196,9 @@ class SimD455(_SimSource):
                 seen = self.first_sent_ms - 1000.0 / fps      # nothing read yet: just before the first frame
             elif seen >= self.last_sent_ms:
                 return None
-            safe_lead_s = max(camera.queue_size - 2, 1) / fps
-            return seen / 1000.0 - max(0.0, self.clock.max_lead_s - safe_lead_s)
-        self.clock.add_consumer(name, probe)
+            return seen / 1000.0
+        safe_lead_s = max(camera.queue_size - 2, 1) / fps
+        self.clock.add_consumer(name, probe, max_lead_s=min(self.clock.max_lead_s, safe_lead_s))
 
 
 class SimCameraDirect(_SimSource):
