@@ -10,7 +10,8 @@ Why it is built this way (REFERENCE.md section 2):
   keep_frames=True)` instead, and our reader thread drains it at once: it copies, crops and resizes each frame
   (to 640x480 RGB by default), stamps it on the rig clock and appends it to a bounded buffer (drop-oldest,
   counted in `stats.overflowed`). Frames the device sent but we never saw are counted in `stats.dropped` from
-  frame-number gaps and from timestamp gaps over 1.5 periods.
+  frame-number gaps (drivers/frame_gaps.py); timestamps decide only for frames without a device counter (no
+  frame-counter metadata) or where the numbers reset, so timestamp jitter is never counted as a drop.
 * `context` lets the simulated rig inject its `rs.software_device`, so this same code runs in every test.
 """
 from __future__ import annotations
@@ -27,6 +28,7 @@ import numpy as np
 
 from drivers.clock import HOST_CLOCK, MonotonicClock
 from drivers.errors import CameraError, NoDevice
+from drivers.frame_gaps import GapCounter
 from drivers.types import Clock, ColorFrame, DeviceInfo, StreamStats
 
 COLOR_SENSOR_NAME = "RGB Camera"
@@ -168,37 +170,6 @@ class FrameBuffer:
             return self._buf.popleft()
 
 
-class GapCounter:
-    """Counts lost frames from device frame numbers and timestamps (> 1.5 periods) and duplicates."""
-
-    def __init__(self, fps: float, stats: StreamStats):
-        self.period_ms = 1000.0 / fps
-        self.stats = stats
-        self.by_number = 0
-        self.by_time = 0
-        self._last_n: int | None = None
-        self._last_ts: float | None = None
-
-    def update(self, number: int, ts_ms: float) -> bool:
-        """Account for one frame; returns False for a duplicate (same number or timestamp as the last)."""
-        if self._last_n is not None and (number == self._last_n or ts_ms == self._last_ts):
-            self.stats.duplicates += 1
-            return False
-        lost_n = lost_t = 0
-        if self._last_n is not None and number > self._last_n:
-            lost_n = number - self._last_n - 1
-        if self._last_ts is not None:
-            dt = ts_ms - self._last_ts
-            if dt > 1.5 * self.period_ms:
-                lost_t = int(round(dt / self.period_ms)) - 1
-        self.by_number += lost_n
-        self.by_time += lost_t
-        # Frame numbers are device counters only when metadata is available; the larger count wins.
-        self.stats.dropped += max(lost_n, lost_t)
-        self._last_n, self._last_ts = number, ts_ms
-        return True
-
-
 # ------------------------------------------------------------------------------------------------ driver
 
 
@@ -233,6 +204,7 @@ class RealSenseCamera:
         self._reader_error: str | None = None
         self._device_info: dict = {}
         self.timestamp_domain = "unknown"
+        self.frame_counter_metadata: bool | None = None     # None until the first frame
         self.last_device_ms: float | None = None
         self._recent_ts: deque = deque(maxlen=61)
 
@@ -325,6 +297,10 @@ class RealSenseCamera:
                           extra={"crop": list(self.crop) if self.crop else None, "queue_size": self.queue_size,
                                  "exposure_us": self.exposure_us, "timestamp_domain": self.timestamp_domain,
                                  "dropped_by_number": self._gaps.by_number, "dropped_by_time": self._gaps.by_time,
+                                 "dropped_time_fallback": self._gaps.counts.time_fallback,
+                                 "jitter_intervals": self._gaps.counts.jitter,
+                                 "frame_number_resets": self._gaps.counts.resets,
+                                 "frame_counter_metadata": self.frame_counter_metadata,
                                  "measured_fps": self.measured_fps(), **d.get("options", {})})
 
     # ----------------------------------------------------------------------------------------- internals
@@ -380,6 +356,7 @@ class RealSenseCamera:
     def _reader(self, rs) -> None:
         queue = self._queue
         clock = self.clock
+        counter_md = rs.frame_metadata_value.frame_counter
         while self._running:
             try:
                 ok, frame = queue.try_wait_for_frame(100)
@@ -396,7 +373,11 @@ class RealSenseCamera:
                 number = int(color.get_frame_number())
                 ts = float(color.get_timestamp())
                 self.timestamp_domain = str(color.get_frame_timestamp_domain()).split(".")[-1]
-                if not self._gaps.update(number, ts):
+                # The frame number is the device's counter only when the frame carries frame-counter metadata;
+                # otherwise it is librealsense's own count of what arrived and cannot show a loss.
+                counter = number if color.supports_frame_metadata(counter_md) else None
+                self.frame_counter_metadata = counter is not None
+                if not self._gaps.update(counter, ts):
                     self.last_device_ms = ts
                     continue
                 image = crop_resize(np.asanyarray(color.get_data()), self.crop, self.out_size)

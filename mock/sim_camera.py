@@ -13,7 +13,11 @@ rendered frames through the drivers.types.ColorCamera interface directly and say
 
 Fault injection (both backends): `drop_frames(n)` skips n frame numbers (a real gap the driver must count),
 `disconnect()` / `reconnect()` stop and resume the stream, `slow_frames(k)` delivers only every k-th frame
-with consecutive frame numbers (the device slowing down, as with auto-exposure priority in low light).
+with consecutive frame numbers (the device slowing down, as with auto-exposure priority in low light: not a
+drop), `jitter_timestamps(ms)` / `step_timestamps(ms)` disturb the timestamps the way a host-stamped or
+resynchronised clock does while the frame numbers stay contiguous (not drops either), `reset_frame_numbers()`
+restarts the counter at 1 (a device restart: the driver falls back to time for that interval). The software
+device carries frame-counter metadata, as a D455 with kernel metadata support does.
 """
 from __future__ import annotations
 
@@ -23,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.errors import CameraError
-from drivers.realsense import FrameBuffer, GapCounter, RealSenseCamera, crop_resize, load_pyrealsense2
+from drivers.frame_gaps import GapCounter
+from drivers.realsense import FrameBuffer, RealSenseCamera, crop_resize, load_pyrealsense2
 from drivers.types import ColorCamera, ColorFrame, DeviceInfo, StreamStats
 from mock.render import CAMERA, CameraModel, render_eye_in_hand
 from mock.simclock import SimClock
@@ -49,6 +54,8 @@ class _SimSource:
         self._drop_pending = 0
         self._disconnected = False
         self._every = 1
+        self._jitter_ms = 0.0
+        self._step_ms = 0.0
         self.frames_sent = 0
         self.frames_dropped = 0         # frame numbers skipped on purpose
         self.first_sent_ms: float | None = None
@@ -70,6 +77,19 @@ class _SimSource:
     def slow_frames(self, every: int) -> None:
         """Deliver only every `every`-th frame (fps / every) with consecutive frame numbers; 1 = normal."""
         self._every = max(1, int(every))
+
+    def jitter_timestamps(self, max_ms: float) -> None:
+        """From now on each timestamp is off by a uniform random amount within +-max_ms (0 = exact)."""
+        self._jitter_ms = max(0.0, float(max_ms))
+
+    def step_timestamps(self, ms: float) -> None:
+        """Shift every later timestamp by `ms` (a clock step), the frame numbers staying contiguous."""
+        self._step_ms += float(ms)
+
+    def reset_frame_numbers(self) -> None:
+        """The next frame is numbered 1 again (the device restarted)."""
+        with self._lock:
+            self._frame_number = 0
 
     @property
     def achieved_fps(self) -> float | None:
@@ -105,7 +125,9 @@ class _SimSource:
                 self.frames_dropped += 1
                 return
         image = self.render(self.world.snapshot())
-        ts = t * 1000.0
+        ts = t * 1000.0 + self._step_ms
+        if self._jitter_ms:
+            ts += float(self._rng.uniform(-self._jitter_ms, self._jitter_ms))
         self._emit(image, self._frame_number, ts)
         self.frames_sent += 1
         if self.first_sent_ms is None:
@@ -179,6 +201,7 @@ class SimD455(_SimSource):
         frame.domain = self._timestamp_domain
         frame.frame_number = number
         frame.profile = self._profile
+        self._sensor.set_metadata(self._rs.frame_metadata_value.frame_counter, number)
         self._sensor.on_video_frame(frame)
 
     def attach_reader(self, camera: RealSenseCamera, name: str = "camera") -> None:

@@ -6,7 +6,9 @@ Per trial (`trial_report`):
   times do not); frames_received: rows recorded.
 * dropped: frames the camera sent that never became a row. Two independent counts exist: the driver's
   counters over the trial (device-counter gaps + frames our buffer overflowed) and the sequence gaps seen in
-  the rows. They count the same frames, so the report takes the larger, never the sum.
+  the rows. They count the same frames, so the report takes the larger, never the sum. Both trust the frame
+  numbers (drivers/frame_gaps.py): a timestamp gap between contiguous numbers is jitter, not a drop.
+  dropped_by_number and dropped_by_time give the rows' two counts side by side.
 * duplicates: frames delivered twice (same sequence number); they are skipped, not recorded.
 * tactile age p50 / p95 / max (ms): |t_frame - t_reading| of the reading paired with each frame, both sensors.
 * taxel frames missing: taxel CAN frames that did not arrive, as a fraction of all taxel frames expected.
@@ -15,6 +17,8 @@ Per trial (`trial_report`):
 from __future__ import annotations
 
 import numpy as np
+
+from drivers.frame_gaps import count_gaps
 
 TAXELS = 16
 
@@ -42,7 +46,8 @@ def trial_report(*, fps: float, cam_seq: list[int], cam_t_device_ms: list[float]
     else:
         duration_s, expected = 0.0, n
         intervals = host_intervals = np.zeros(0)
-    dropped = max(seq_gaps, int(driver_dropped) + int(driver_overflowed))
+    gaps = count_gaps(cam_seq, cam_t_device_ms, fps)      # numbers decide; time only where they reset
+    dropped = max(gaps.dropped, int(driver_dropped) + int(driver_overflowed))
 
     ages = np.abs(np.asarray(tactile_age_ms, dtype=float))
     finite = ages[np.isfinite(ages)]
@@ -57,6 +62,8 @@ def trial_report(*, fps: float, cam_seq: list[int], cam_t_device_ms: list[float]
         "frames_received": n,
         "dropped": dropped,
         "dropped_seq_gaps": seq_gaps,
+        "dropped_by_number": gaps.by_number,
+        "dropped_by_time": gaps.by_time,            # what timestamp gaps alone would say (jitter included)
         "dropped_driver": int(driver_dropped),
         "overflowed_driver": int(driver_overflowed),
         "duplicates": int(duplicates),

@@ -107,16 +107,18 @@ def test_dropped_frames_are_counted_from_frame_numbers(rig):
     assert camera.describe().extra["dropped_by_number"] == 4
 
 
-def test_slow_frames_are_counted_from_timestamp_gaps(rig):
+def test_slow_frames_with_contiguous_numbers_are_not_drops(rig):
     camera, device = rig()
     camera.start()
     _read(camera, 3)
-    device.slow_frames(3)                                 # 10 Hz, consecutive frame numbers
+    device.slow_frames(3)                                 # 10 Hz, consecutive frame numbers: nothing was lost
     frames = _read(camera, 15)                            # frames rendered before the change may be buffered
     assert all(b.seq - a.seq == 1 for a, b in zip(frames, frames[1:]))
     extra = camera.describe().extra
-    assert extra["dropped_by_number"] == 0 and extra["dropped_by_time"] >= 8
-    assert camera.stats.dropped == extra["dropped_by_time"]
+    assert extra["frame_counter_metadata"] is True
+    assert extra["dropped_by_number"] == 0 and extra["dropped_by_time"] >= 8     # time alone would say lost
+    assert extra["jitter_intervals"] >= 4
+    assert camera.stats.dropped == 0
 
 
 def test_buffer_overflow_drops_oldest(rig):
