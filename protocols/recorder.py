@@ -12,11 +12,17 @@ Threads, and why there are four:
   never blocks acquisition; `stop()` waits (bounded) for it to drain.
 
 Pairing. Stored rows are paired after the fact, when every reading is known: each frame gets the reading of
-each sensor NEAREST in host time (the one rig clock), so the age is at most half a tactile period when nothing
-is lost. `tactile_age_ms_k` = (t_frame - t_reading) * 1000, signed: negative means the reading arrived up to
-half a period after the frame. Arm state (gripper_mm, z_mm) is the nearest poll; `phase` is the phase in force
-at the frame's host time (set_phase stamps each change on the clock). Live rows (for the monitor) cannot see
-the future, so they carry the latest reading instead; both are documented in the row dicts.
+each sensor NEAREST in time, so the age is at most half a tactile period when nothing is lost. Nearest on the
+devices' own timestamps, each stream's mapped onto the rig clock (`device_times_on_host_clock`), not on the
+host stamps: a host stamp is taken when a driver thread gets to the sample, and that queueing delay varies
+by up to two tactile periods (a reader that runs late, a camera frame that waited in its queue), so pairing on
+host stamps picked a reading up to 10 ms away at p95 where one 5 ms away existed. `tactile_age_ms_k` =
+(t_frame - t_reading) * 1000 on those mapped times, signed: negative means the reading was taken up to half
+a period after the frame. A stream whose device clock is not one steady clock over the trial (missing, not
+increasing, or drifting by more than MAX_CLOCK_SPREAD_S against the host) is paired on its host stamps. Arm
+state (gripper_mm, z_mm) is the nearest poll; `phase` is the phase in force at the frame's host time
+(set_phase stamps each change on the clock). Live rows (for the monitor) cannot see the future, so they carry
+the latest reading instead; both are documented in the row dicts.
 
 Start-up: frames and readings buffered by the drivers before `start()` (the devices stream between trials)
 are discarded, and the driver counters are baselined at the first fresh frame so drops that happened while
@@ -40,6 +46,7 @@ from protocols.sync_report import trial_report
 
 GRAY_SCALE = 0.5               # evidence works on half-size grey copies (memory: 77 kB per frame)
 TACTILE_KEEP_BEFORE_S = 0.1    # readings this long before start() are kept so the first frame can pair
+MAX_CLOCK_SPREAD_S = 0.25      # host-minus-device lags spread wider: that device clock is not used to pair
 
 
 @dataclass
@@ -396,6 +403,7 @@ class Recorder:
         n_sensors = self.devices.tactile.n_sensors
         T = len(frames)
         t_frames = np.array([f.t_host for f in frames], dtype=float)
+        t_frames_paired = device_times_on_host_clock(t_frames, [f.t_device_ms for f in frames])
 
         tactile = np.zeros((T, n_sensors, 4, 4, 3), dtype=np.uint16)
         ages = np.full((T, n_sensors), np.nan)
@@ -408,11 +416,11 @@ class Recorder:
             missing += sum(int(s.missing_taxels) for s in in_trial)
             if not mine or T == 0:
                 continue
-            ts = np.array([s.t_host for s in mine])
-            idx = _nearest(ts, t_frames)
+            ts = device_times_on_host_clock([s.t_host for s in mine], [s.t_device_ms for s in mine])
+            idx = _nearest(ts, t_frames_paired)
             for i, j in enumerate(idx):
                 tactile[i, k] = np.asarray(mine[j].xyz, dtype=np.uint16)
-                ages[i, k] = (t_frames[i] - ts[j]) * 1000.0
+                ages[i, k] = (t_frames_paired[i] - ts[j]) * 1000.0
 
         if arm and T:
             ta = np.array([a[0] for a in arm])
@@ -455,6 +463,25 @@ class Recorder:
         return Recording(rows=rows, tactile=tactile, raw_t=raw_t, raw_sensor=raw_sensor, raw_seq=raw_seq,
                          raw_xyz=raw_xyz, gray=gray, sync=sync, t_start=self.t_start, t_stop=self.t_stop,
                          phase_times=phases, errors=errors, subscriber_drops=sync["subscriber_drops"])
+
+
+def device_times_on_host_clock(t_host, t_device_ms) -> np.ndarray:
+    """One stream's sample times for pairing, in seconds on the rig (host) clock: each sample's device timestamp
+    plus the stream's smallest host-minus-device lag over the trial, i.e. when it would have been stamped with
+    no queueing delay. Device timestamps are taken where the sample is made (the camera's frame timestamp, the
+    CAN frame's bus timestamp), so they keep the streams' true spacing where the host stamps carry each reader
+    thread's varying delay. The host stamps themselves are returned when the device clock cannot serve: a
+    missing (non-finite) or non-increasing device time, or lags that spread over more than MAX_CLOCK_SPREAD_S
+    (a device clock that was reset, or drifts against the host)."""
+    host = np.asarray(t_host, dtype=float)
+    device = np.asarray(t_device_ms, dtype=float) / 1000.0
+    if host.size == 0 or device.shape != host.shape or not np.isfinite(device).all() \
+            or (host.size > 1 and not (np.diff(device) > 0).all()):
+        return host
+    lag = host - device
+    if float(lag.max() - lag.min()) > MAX_CLOCK_SPREAD_S:
+        return host
+    return device + float(lag.min())
 
 
 def _nearest(ts: np.ndarray, targets: np.ndarray) -> np.ndarray:
