@@ -39,6 +39,7 @@ FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 TACTILE_KINDS = ("array", "optical")
 TACTILE_COLOR_DIR = "tactile_color"
+MONITOR_CSV = "monitor.csv"          # the live monitor's per-frame log (rig collect --monitor)
 PARTIAL_SUFFIX = ".partial"
 FRAME_COLUMNS = ["frame", "t", "cam_seq", "cam_t_device_ms", "phase", "gripper_mm", "z_mm",
                  "tactile_age_ms_0", "tactile_age_ms_1"]
@@ -388,6 +389,33 @@ class Trial:
     def tactile_raw(self) -> dict[str, np.ndarray]:
         with np.load(self.path / "tactile_raw.npz") as z:
             return {k: z[k] for k in z.files}
+
+    def monitor_records(self) -> list[dict] | None:
+        """The live monitor's log (monitor.csv, written with `--monitor`), one dict per frame it processed:
+        `frame` and `skipped_before` int, `phase` str, `slip` bool (None while the window warms up), the
+        other columns float (None where empty: `p_slip` while warming up). None when the trial has no log."""
+        path = self.path / MONITOR_CSV
+        try:
+            with open(path, newline="") as f:
+                rows = list(csv.DictReader(f))
+        except FileNotFoundError:
+            return None
+        out = []
+        for r in rows:
+            rec: dict = {}
+            for k, v in r.items():
+                if k == "phase":
+                    rec[k] = v or ""
+                elif v in ("", None):
+                    rec[k] = None
+                elif k in ("frame", "skipped_before"):
+                    rec[k] = int(v)
+                elif k == "slip":
+                    rec[k] = bool(int(v))
+                else:
+                    rec[k] = float(v)
+            out.append(rec)
+        return out
 
 
 def read_trial(path: Path | str) -> Trial:

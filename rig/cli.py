@@ -24,6 +24,8 @@ COMMAND_MODULES = [
     "rig.commands.experiment",
     "rig.commands.tactile_probe",
     "rig.commands.monitor",
+    "rig.commands.show",
+    "rig.commands.report",
     "rig.commands.bench",
 ]
 

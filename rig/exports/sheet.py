@@ -1,0 +1,339 @@
+"""One picture of one trial (`rig show TRIAL --out FILE.png`): what happened in the grasp, at a glance.
+
+Why a sheet: a trial is a folder of a few hundred JPEGs, two arrays and a CSV; whether a grasp held, when it
+started to slip and whether the sensors agree is easier to see than to read. The sheet puts side by side, at
+the same moments: a strip of camera frames across the phases, both tactile maps (normal force above the
+pre-contact baseline as a heatmap, shear X/Y as arrows, one colour scale and one arrow scale for the whole
+trial so moments compare), and below them the time series of gripper opening, arm z, total normal force, the
+evidence's image displacement (the track the label came from) and the live monitor's p(slip) where the trial
+has a monitor.csv, with the phases shaded and the strip's moments marked.
+
+Trials are read through protocols.trial_files only; the sheet is written beside nothing of the trial
+(`write_sheet` refuses a path inside a trial folder) and atomically (a temporary file, then a rename).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
+import numpy as np  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+
+from protocols.trial_files import Trial  # noqa: E402
+
+PHASE_COLORS = {"pre": "#d9d9d9", "close": "#9ecae1", "settle": "#c7e9c0", "lift": "#fdd0a2", "hold": "#dadaeb",
+                "live": "#eeeeee"}
+SENSOR_NAMES = ("left finger", "right finger")
+LABEL_NAMES = {0: "slip", 1: "stable"}
+DPI = 100
+
+
+class SheetError(ValueError):
+    """The sheet cannot be written where it was asked (a path inside a trial folder)."""
+
+
+# ------------------------------------------------------------------------------------------------ the data
+def phase_spans(phases: list[str]) -> list[tuple[int, int, str]]:
+    """Contiguous runs of one phase: (first, last, name), frame indices inclusive."""
+    spans: list[tuple[int, int, str]] = []
+    for i, p in enumerate(phases):
+        if spans and spans[-1][2] == p:
+            spans[-1] = (spans[-1][0], i, p)
+        else:
+            spans.append((i, i, p))
+    return spans
+
+
+def pick_moments(phases: list[str], n_max: int = 7) -> list[int]:
+    """Frames for the strip, in order: the middle of each phase before the lift, the start, middle and end of
+    the lift, and the last frame of the hold; evenly spaced frames for a trial without the protocol's phases."""
+    n = len(phases)
+    if n == 0:
+        return []
+    picks: list[int] = []
+    for first, last, name in phase_spans(phases):
+        if name == "lift":
+            picks += [first, (first + last) // 2, last]
+        elif name == "hold":
+            picks.append(last)
+        else:
+            picks.append((first + last) // 2)
+    picks = sorted(set(picks))
+    if len(picks) > n_max:               # keep the lift's frames, thin the rest
+        lift = [i for i in picks if phases[i] in ("lift", "hold")]
+        rest = [i for i in picks if i not in lift]
+        keep = max(0, n_max - len(lift))
+        rest = [rest[int(round(k * (len(rest) - 1) / max(1, keep - 1)))] for k in range(keep)] if keep else []
+        picks = sorted(set(rest + lift))[:n_max]
+    if len(picks) < 3 and n >= 3:
+        picks = sorted(set(picks + [int(round(k * (n - 1) / (n_max - 1))) for k in range(n_max)]))[:n_max]
+    return picks
+
+
+def tactile_deltas(trial: Trial) -> np.ndarray | None:
+    """float (T, S, 4, 4, 3): counts above the pre-contact baseline (the first frame where none is recorded);
+    None for optical tactile trials."""
+    if trial.tactile_kind != "array":
+        return None
+    raw = trial.tactile().astype(np.float64)
+    if "tactile_baseline" in trial.meta:
+        base = trial.tactile_baseline()
+    else:
+        base = raw[0]
+    return raw - base[None]
+
+
+def displacement_series(trial: Trial) -> tuple[np.ndarray, np.ndarray] | None:
+    """(frame indices, mm) of the evidence's image track: it covers the lift segment (lift, then hold)."""
+    ev = trial.meta.get("evidence") or {}
+    track = ev.get("image_track_mm")
+    if not track:
+        return None
+    phases = [r["phase"] for r in trial.frames]
+    lift = [i for i, p in enumerate(phases) if p == "lift"]
+    if not lift:
+        return None
+    idx = np.arange(lift[0], lift[0] + len(track))
+    mm = np.array([np.nan if v is None else float(v) for v in track])
+    keep = idx < len(phases)
+    return idx[keep], mm[keep]
+
+
+def _title(trial: Trial) -> str:
+    m = trial.meta
+    parts = [f"{m.get('object', '?')} / {trial.path.name if 'calibration' not in str(m.get('trial')) else m['trial']}"]
+    w = m.get("commanded_width_mm")
+    if w is not None:
+        parts.append(f"opening {w:.2f} mm")
+    c = m.get("critical_width_mm")
+    if c is not None:
+        parts.append(f"critical {c:.2f} mm")
+    parts.append(f"label {LABEL_NAMES.get(trial.label, trial.label)} ({m.get('label_source', '?')})")
+    ev = trial.evidence_label
+    if ev is not None:
+        disp = (m.get("evidence") or {}).get("image_displacement_mm")
+        parts.append(f"evidence {LABEL_NAMES.get(ev, ev)}" + (f", {disp:.1f} mm" if disp is not None else ""))
+    verdict = (m.get("sync") or {}).get("verdict")
+    if verdict:
+        parts.append(f"sync {verdict}")
+    return "   ·   ".join(parts)
+
+
+# --------------------------------------------------------------------------------------------- the figure
+def _shade_phases(ax, t: np.ndarray, spans: list[tuple[int, int, str]]) -> None:
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1 / 30
+    for first, last, name in spans:
+        ax.axvspan(t[first] - dt / 2, t[last] + dt / 2, color=PHASE_COLORS.get(name, "#f0f0f0"), alpha=0.6, lw=0)
+
+
+def _tactile_panel(ax, delta: np.ndarray, vmax: float, shear_scale: float, cmap) -> object:
+    """One sensor at one moment: normal (Z) as a heatmap, shear (X right, Y up) as arrows from each taxel's
+    centre; arrows shorter than 0.15 taxel (noise) are left out."""
+    normal = np.clip(delta[..., 2], 0, None)
+    im = ax.imshow(normal, cmap=cmap, vmin=0, vmax=vmax, interpolation="nearest")
+    yy, xx = np.mgrid[0:normal.shape[0], 0:normal.shape[1]]
+    u, v = delta[..., 0].copy(), -delta[..., 1].copy()
+    small = np.hypot(u, v) < 0.15 * shear_scale
+    u[small] = np.nan
+    v[small] = np.nan
+    ax.quiver(xx, yy, u, v, color="#00d5ff", angles="xy", scale_units="xy", scale=shear_scale, width=0.035,
+              headwidth=3, headlength=3, headaxislength=2.7, minlength=0, pivot="tail", edgecolor="black",
+              linewidth=0.4)
+    ax.set_xlim(-0.5, normal.shape[1] - 0.5)
+    ax.set_ylim(normal.shape[0] - 0.5, -0.5)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    return im
+
+
+def render_sheet(trial: Trial, n_moments: int = 7):
+    """The sheet of one trial as a matplotlib figure (the caller saves or closes it)."""
+    rows = trial.frames
+    n = len(rows)
+    if n == 0:
+        raise SheetError(f"{trial.path}: the trial has no frames to show")
+    t_abs = np.array([r["t"] for r in rows], dtype=float)
+    t = t_abs - t_abs[0]
+    phases = [r["phase"] for r in rows]
+    spans = phase_spans(phases)
+    moments = pick_moments(phases, n_moments)
+    deltas = tactile_deltas(trial)
+    optical = trial.tactile_kind == "optical"
+    monitor = trial.monitor_records()
+    k = len(moments)
+
+    n_tac_rows = 0 if (deltas is None and not optical) else (1 if optical else deltas.shape[1])
+    series = ["gripper", "z", "normal", "displacement", "p_slip"]
+    if deltas is None:
+        series.remove("normal")
+    heights = [1.35] + [1.0] * n_tac_rows + [0.75] * len(series)
+    fig = plt.figure(figsize=(max(12.0, 1.9 * k + 1.2), sum(heights) * 1.55 + 0.8), dpi=DPI)
+    outer = fig.add_gridspec(len(heights), 1, height_ratios=heights, hspace=0.35, left=0.07, right=0.93,
+                             top=0.93, bottom=0.05)
+    fig.suptitle(_title(trial), fontsize=11, y=0.985)
+    flags = trial.meta.get("flags") or []
+    if flags:
+        fig.text(0.5, 0.955, "flags: " + "; ".join(flags), ha="center", fontsize=9, color="#b30000")
+
+    # camera strip
+    strip = outer[0].subgridspec(1, k, wspace=0.04)
+    for j, i in enumerate(moments):
+        ax = fig.add_subplot(strip[0, j])
+        ax.imshow(trial.image(i))
+        ax.set_xticks([])
+        ax.set_yticks([])
+        for side in ax.spines.values():
+            side.set_edgecolor(PHASE_COLORS.get(phases[i], "#999999"))
+            side.set_linewidth(4)
+        ax.set_title(f"frame {i} · {phases[i] or '-'} · {t[i]:.2f} s", fontsize=8)
+        if j == 0:
+            ax.set_ylabel("camera", fontsize=9)
+
+    # tactile maps at the same moments
+    cmap = plt.get_cmap("magma")
+    if deltas is not None:
+        normal_all = np.clip(deltas[..., 2], 0, None)
+        vmax = max(1.0, float(np.percentile(normal_all.max(axis=(2, 3)), 99.5)))
+        shear = np.hypot(deltas[..., 0], deltas[..., 1])
+        shear_max = max(1.0, float(shear.max()))
+        shear_scale = shear_max / 0.9                       # the largest arrow spans about one taxel
+        for s in range(deltas.shape[1]):
+            row = outer[1 + s].subgridspec(1, k, wspace=0.04)
+            im = None
+            for j, i in enumerate(moments):
+                ax = fig.add_subplot(row[0, j])
+                im = _tactile_panel(ax, deltas[i, s], vmax, shear_scale, cmap)
+                if j == 0:
+                    name = SENSOR_NAMES[s] if s < len(SENSOR_NAMES) else f"sensor {s}"
+                    ax.set_ylabel(f"{name}\nnormal + shear", fontsize=9)
+            cax = fig.add_axes([0.94, outer[1 + s].get_position(fig).y0 + 0.01, 0.008,
+                                outer[1 + s].get_position(fig).height - 0.02])
+            cb = fig.colorbar(im, cax=cax)
+            cb.set_label("Z counts", fontsize=7)
+            cb.ax.tick_params(labelsize=7)
+        fig.text(0.07, outer[1 + deltas.shape[1] - 1].get_position(fig).y0 - 0.012,
+                 f"arrows: shear above baseline (X right, Y up), one taxel long = {shear_scale:.0f} counts; "
+                 f"heatmap: normal Z above baseline", fontsize=7,
+                 color="#444444", va="top")
+    elif optical:
+        row = outer[1].subgridspec(1, k, wspace=0.04)
+        for j, i in enumerate(moments):
+            ax = fig.add_subplot(row[0, j])
+            ax.imshow(trial.tactile_image(i))
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if j == 0:
+                ax.set_ylabel("tactile (optical)", fontsize=9)
+
+    # time series
+    first_series = 1 + n_tac_rows
+    axes = []
+    share = None
+    for r, name in enumerate(series):
+        ax = fig.add_subplot(outer[first_series + r], sharex=share)
+        share = share or ax
+        axes.append(ax)
+        _shade_phases(ax, t, spans)
+        for i in moments:
+            ax.axvline(t[i], color="#555555", lw=0.6, ls=":")
+        if name == "gripper":
+            ax.plot(t, trial.column("gripper_mm"), color="#08519c", lw=1.4)
+            w = trial.meta.get("commanded_width_mm")
+            if w is not None:
+                ax.axhline(w, color="#08519c", ls="--", lw=0.8, label=f"commanded {w:.2f} mm")
+            c = trial.meta.get("critical_width_mm")
+            if c is not None:
+                ax.axhline(c, color="#a50f15", ls="--", lw=0.8, label=f"critical {c:.2f} mm")
+            if w is not None or c is not None:
+                ax.legend(fontsize=7, loc="upper right", framealpha=0.8)
+            ax.set_ylabel("gripper\nmm", fontsize=8)
+        elif name == "z":
+            ax.plot(t, trial.column("z_mm"), color="#54278f", lw=1.4)
+            ax.set_ylabel("arm z\nmm", fontsize=8)
+        elif name == "normal":
+            total = np.clip(deltas[..., 2], 0, None).sum(axis=(2, 3))       # (T, S)
+            for s in range(total.shape[1]):
+                ax.plot(t, total[:, s], lw=1.0, label=SENSOR_NAMES[s] if s < len(SENSOR_NAMES) else f"sensor {s}")
+            ax.plot(t, total.sum(axis=1), color="black", lw=1.4, label="total")
+            ax.legend(fontsize=7, loc="upper left", framealpha=0.8, ncol=3)
+            ax.set_ylabel("normal\nZ counts", fontsize=8)
+        elif name == "displacement":
+            disp = displacement_series(trial)
+            limit = ((trial.meta.get("config") or {}).get("evidence") or {}).get("slip_displacement_mm")
+            if disp is None:
+                ax.text(0.5, 0.5, "no image track in the evidence", transform=ax.transAxes, ha="center",
+                        va="center", fontsize=8, color="#666666")
+            else:
+                ax.plot(t[disp[0]], disp[1], color="#d94801", lw=1.4)
+                if limit is not None:
+                    ax.axhline(limit, color="#d94801", ls="--", lw=0.8, label=f"slip at {limit:g} mm")
+                    ax.legend(fontsize=7, loc="upper left", framealpha=0.8)
+            ax.set_ylabel("object\ndown mm", fontsize=8)
+        elif name == "p_slip":
+            if not monitor:
+                ax.text(0.5, 0.5, "no live monitor in this trial (collect with --monitor RUN)",
+                        transform=ax.transAxes, ha="center", va="center", fontsize=8, color="#666666")
+                ax.set_yticks([])
+            else:
+                fr = np.array([r["frame"] for r in monitor if r["frame"] is not None and r["frame"] < n])
+                p = np.array([np.nan if r["p_slip"] is None else r["p_slip"] for r in monitor
+                              if r["frame"] is not None and r["frame"] < n])
+                ax.plot(t[fr], p, color="#a50f15", lw=1.2)
+                slip = [r["frame"] for r in monitor if r.get("slip") and r["frame"] is not None and r["frame"] < n]
+                if slip:
+                    ax.plot(t[slip], [1.02] * len(slip), "v", color="#a50f15", ms=4, label="slip decision")
+                    ax.legend(fontsize=7, loc="upper left", framealpha=0.8)
+                ax.set_ylim(-0.02, 1.08)
+            ax.set_ylabel("p(slip)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        if r < len(series) - 1:
+            plt.setp(ax.get_xticklabels(), visible=False)
+    axes[-1].set_xlabel("time since the first frame (s)", fontsize=8)
+    axes[0].set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1)
+    present = [p for p in dict.fromkeys(phases) if p]
+    fig.legend(handles=[Patch(color=PHASE_COLORS.get(p, "#f0f0f0"), label=p) for p in present],
+               fontsize=8, loc="upper right", ncol=len(present), framealpha=0.9,
+               bbox_to_anchor=(0.93, outer[first_series].get_position(fig).y1 + 0.03))
+    return fig
+
+
+# ------------------------------------------------------------------------------------------------ writing
+def inside_trial(path: Path) -> Path | None:
+    """The trial folder `path` would land in (a folder with a meta.json, or a .partial one), or None."""
+    p = Path(path).resolve()
+    for parent in [p, *p.parents]:
+        if parent.is_dir() and ((parent / "meta.json").exists() or parent.name.endswith(".partial")):
+            return parent
+    return None
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Save atomically: a temporary file beside the target, then a rename (a reader never sees half a PNG)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    try:
+        fig.savefig(tmp, dpi=DPI)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def write_sheet(trial: Trial, out: Path | str) -> Path:
+    """Render the sheet of `trial` into `out` (a .png outside every trial folder)."""
+    out = Path(out)
+    if out.suffix.lower() != ".png":
+        raise SheetError(f"{out}: the sheet is a PNG; name the file FILE.png")
+    inside = inside_trial(out.parent)
+    if inside is not None:
+        raise SheetError(f"{out}: inside the trial folder {inside}; exports never write into a trial, "
+                         f"choose a path outside it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return save_figure(render_sheet(trial), out)
+
