@@ -17,6 +17,7 @@ Topics (sensor 0 is the left finger, 1 the right; SIDE is `left` or `right`, AXI
 | `/rig/state` | JSON `rig.State` | `gripper_mm`, `z_mm`, `phase` (name), `phase_index` (rig.exports.phases), `frame`, `t_capture` |
 | `/monitor/slip` | JSON `rig.Monitor` | the live monitor's `p_slip` and `slip` decision for a frame, `latency_ms`, `t_decision` (log time: the frame's capture time) |
 | `/tactile/native` | JSON `rig.TactileSample` | one native-rate (~100 Hz) reading of one sensor: `sensor`, `side`, `seq`, `raw` (4, 4, 3), `t` |
+| `/trial` | JSON `rig.Trial` | at a trial's first frame: `object`, `trial`, `label`, `evidence_label`, widths, `flags`, `source_path` (strings) |
 
 In Foxglove: an Image panel on `/camera/wrist` or any tactile map (colour mode "colormap" for the 32FC1
 maps), a Plot panel on paths such as `/rig/state.gripper_mm`, `/monitor/slip.p_slip`,
@@ -44,6 +45,7 @@ TOPIC_TACTILE_OPTICAL = "/tactile/optical"
 TOPIC_STATE = "/rig/state"
 TOPIC_MONITOR = "/monitor/slip"
 TOPIC_TACTILE_NATIVE = "/tactile/native"
+TOPIC_TRIAL = "/trial"
 CAMERA_FRAME_ID = "wrist_camera"
 
 SCHEMA_COMPRESSED_IMAGE = "foxglove.CompressedImage"
@@ -52,6 +54,7 @@ SCHEMA_TACTILE_READING = "rig.TactileReading"
 SCHEMA_STATE = "rig.State"
 SCHEMA_MONITOR = "rig.Monitor"
 SCHEMA_TACTILE_SAMPLE = "rig.TactileSample"
+SCHEMA_TRIAL = "rig.Trial"
 
 _NUMBER = {"type": ["number", "null"]}
 JSON_SCHEMAS: dict[str, dict] = {
@@ -72,6 +75,7 @@ JSON_SCHEMAS: dict[str, dict] = {
         "type": "object", "title": SCHEMA_TACTILE_SAMPLE,
         "properties": {"t": {"type": "number"}, "sensor": {"type": "integer"}, "side": {"type": "string"},
                        "seq": {"type": "integer"}, "raw": {"type": "array", "description": "uint16 (row, col, xyz)"}}},
+    SCHEMA_TRIAL: {"type": "object", "title": SCHEMA_TRIAL, "additionalProperties": {"type": "string"}},
 }
 
 
@@ -189,6 +193,11 @@ def tactile_native_message(t: float, sensor: int, seq: int, xyz: np.ndarray) -> 
     return Message(TOPIC_TACTILE_NATIVE, SCHEMA_TACTILE_SAMPLE,
                    {"t": float(t), "sensor": int(sensor), "side": sensor_side(int(sensor)), "seq": int(seq),
                     "raw": np.asarray(xyz, dtype=np.uint16).tolist()}, seconds_to_ns(t))
+
+
+def trial_message(info: dict[str, str], t_start: float) -> Message:
+    """Which trial begins at t_start (its object, labels, widths, source), for a log holding several."""
+    return Message(TOPIC_TRIAL, SCHEMA_TRIAL, {k: str(v) for k, v in info.items()}, seconds_to_ns(t_start))
 
 
 class ChannelSet:
