@@ -24,6 +24,7 @@ COMMAND_MODULES = [
     "rig.commands.experiment",
     "rig.commands.tactile_probe",
     "rig.commands.monitor",
+    "rig.commands.export",
     "rig.commands.show",
     "rig.commands.report",
     "rig.commands.bench",
