@@ -4,6 +4,8 @@ import os
 import pytest
 import torch
 
+from tests.sim_collection import make_sim_collection
+
 for var in [v for v in os.environ if v.startswith("CAN_")]:
     os.environ.pop(var)
 
@@ -56,6 +58,12 @@ def acceptance_catalog(tmp_path_factory):
     path = tmp_path_factory.mktemp("catalog") / "unseen.toml"
     path.write_text(ACCEPTANCE_CATALOG)
     return path
+
+
+@pytest.fixture(scope="session")
+def sim_collection(tmp_path_factory):
+    """A tiny simulated collection (tests/sim_collection.py: 2 grasps of one object), made once; read only."""
+    return make_sim_collection(tmp_path_factory.mktemp("sim_collection") / "data")
 
 
 @pytest.fixture(scope="module")

@@ -46,20 +46,25 @@ class VideoFile:
         self._stream.width, self._stream.height, self._stream.pix_fmt = width, height, PIX_FMT
         self.width, self.height = width, height
         self.frames = 0
+        self.bytes_muxed = 0
+
+    def _mux(self, packets) -> None:
+        for packet in packets:
+            self.bytes_muxed += packet.size
+            self._container.mux(packet)
 
     def add(self, rgb: np.ndarray) -> None:
         if rgb.shape != (self.height, self.width, 3):
             raise ValueError(f"frame is {rgb.shape[1]}x{rgb.shape[0]}, the video is {self.width}x{self.height}")
         frame = av.VideoFrame.from_ndarray(rgb, format="rgb24")
         frame.pts = self.frames
-        for packet in self._stream.encode(frame):
-            self._container.mux(packet)
+        self._mux(self._stream.encode(frame))
         self.frames += 1
 
     def size_bytes(self) -> int:
-        return self.path.stat().st_size
+        """What the file holds so far; the encoder still holds its last few frames (its lookahead)."""
+        return self.bytes_muxed
 
     def close(self) -> None:
-        for packet in self._stream.encode():
-            self._container.mux(packet)
+        self._mux(self._stream.encode())
         self._container.close()
