@@ -20,6 +20,14 @@ class ArmTimeout(ArmError):
     """A bounded wait ran out; the arm has been stopped."""
 
 
+class ArmCommTimeout(ArmError):
+    """The controller did not answer a command or query within its bound (silent, unplugged or too slow)."""
+
+
+class ArmStopUnconfirmed(ArmError):
+    """stop() could not confirm that the arm stopped: it may still be moving (use the emergency stop)."""
+
+
 class CameraError(DeviceError):
     pass
 

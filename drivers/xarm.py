@@ -1,22 +1,41 @@
 """The xArm 7 + xArm Gripper (G1) driver over `xarm-python-sdk` (drivers.types.ArmGripper).
 
-The SDK reports failures as return codes, prints to stdout, changes the process-wide socket timeout, waits
-forever when asked to wait without a timeout, and has gripper calls that lie (a bare int instead of a tuple,
-"done" when the fingers stall). This driver is the one place that knows all that (REFERENCE.md section 1):
+The SDK reports failures as return codes, prints to stdout, changes the process-wide socket timeout, has loops
+without a deadline (set_position's wait-for-sync waits for a controller report as long as the command socket
+lives; its pause and command-queue waits too) and gripper calls that lie (a bare int instead of a tuple, "done"
+when the fingers stall). This driver is the one place that knows all that (REFERENCE.md section 1):
 
+* Every public call returns or raises within a stated bound (README "Arm driver time bounds"):
+  `command_timeout_s` for a query or command (stop() included), the motion timeout (computed from distance,
+  speed and acceleration plus a margin, or `timeout_s`) for a motion plus one `command_timeout_s` for the stop
+  that ends a failed motion, `gripper_timeout_s` for a waited gripper move, `connect_timeout_s` for connect().
+  Each SDK call runs on a worker thread that we stop waiting for at the call's deadline (`_SdkCalls`); a
+  controller that does not answer becomes ArmCommTimeout, never a hang, and no error path asks again after a
+  timeout (no double waits).
+* Motion never enters the SDK's waits: set_position(wait=False), then our own polling on our clock. A motion
+  that runs out of time, loses the controller or meets a controller error is stopped (set_state(4)) before
+  the typed error is raised. The SDK's pause and command-queue waits are switched off (check_is_pause=False,
+  check_cmdnum_limit=False); its wait-for-sync cannot be, so a set_position that sits in it past its bound is
+  abandoned and the arm stopped, which ends that loop (it returns "not ready" once it sees state 4).
+* stop() confirms state 4 by reading it back; when it cannot, it raises ArmStopUnconfirmed ("the arm may still
+  be moving: use the emergency stop") and drops the SDK connection, so that no abandoned SDK call can send a
+  motion later.
+* connect() first checks that a controller answers a version request on port 502 within connect_timeout_s
+  (a silent controller would keep the SDK's connect retrying for minutes), so a failed connect leaves no SDK
+  thread behind.
 * the SDK is imported lazily and quietly: its stdout prints and its stdout log handlers are captured and
   forwarded to the `drivers.xarm.sdk` logger; `socket.setdefaulttimeout` is restored after connect();
 * every non-zero return code becomes an ArmError subclass that names the code and its meaning; controller
   errors are read fresh with get_err_warn_code() (the `error_code` property is up to 200 ms stale);
-* every motion wait is bounded by a timeout computed from distance, speed and acceleration plus a margin;
-  when it runs out the arm is stopped and ArmTimeout raised (the SDK itself keeps moving on code 100);
 * speeds and accelerations are clamped to the configured maximum; targets outside the safety box are
   refused before anything is sent; gripper openings outside [0, max_opening_mm] are refused;
 * the gripper is commanded without the SDK's arm-motion wait (wait_motion=False) and without its wait
-  (which returns 0 on a stall): set_gripper_mm polls the position on our clock until the fingers stop.
+  (which returns 0 on a stall): set_gripper_mm polls the position on our clock until the fingers stop;
+* the serial number is the arm's own, from get_robot_sn() (the SDK's `sn` is the type code that the
+  version string carries, shared by many arms).
 
 All timeouts and `t_host` run on the clock passed in (the simulated rig passes its simulated clock together
-with mock.sim_xarm.SimXArmAPI as `api`).
+with mock.sim_xarm.SimXArmAPI as `api`, or the real SDK connected to mock.xarm_controller).
 
 Stop and re-enable: stop() sets state 4 (the arm halts where it is, motors stay on). The next motion command
 re-arms it with set_state(0) on its own when the stop was ours; after a controller error (collision, e-stop)
@@ -30,12 +49,15 @@ import io
 import logging
 import math
 import re
+import queue
 import socket
+import struct
 import threading
+import time
 from typing import Any, Callable, Sequence
 
 from drivers.clock import HOST_CLOCK
-from drivers.errors import ArmError, ArmTimeout, NoDevice
+from drivers.errors import ArmCommTimeout, ArmError, ArmStopUnconfirmed, ArmTimeout, NoDevice
 from drivers.gripper_table import GripperRangeError, GripperTable
 from drivers.types import ArmState, Clock, DeviceInfo
 
@@ -77,6 +99,10 @@ class GripperError(ArmError):
 
 class GripperCommError(GripperError, ArmControllerError):
     """Controller errors 19/28: the end-module (tool RS485) link to the gripper failed."""
+
+
+class ArmJointLimit(ArmControllerError):
+    """Controller errors 23/35/38: a joint or the safety boundary reached its limit during a motion."""
 
 
 class ArmInterrupted(ArmError):
@@ -238,6 +264,87 @@ def trapezoid_duration(distance: float, speed: float, acc: float) -> float:
     return 2.0 * math.sqrt(distance / acc)
 
 
+# ------------------------------------------------------------------------------------ bounded SDK calls
+
+
+class _Job:
+    __slots__ = ("fn", "args", "kwargs", "done", "result", "error")
+
+    def __init__(self, fn: Callable, args: tuple, kwargs: dict):
+        self.fn, self.args, self.kwargs = fn, args, kwargs
+        self.done = threading.Event()
+        self.result: Any = None
+        self.error: BaseException | None = None
+
+
+class _SdkCalls:
+    """Runs SDK calls on worker threads so that the caller can stop waiting at a deadline. A worker whose call
+    outlived its caller finishes it (the SDK's own reply timeouts end every single request) and then serves
+    the next call; a call never waits for a busy worker, so stop() gets through while a move is stuck."""
+
+    def __init__(self, name: str):
+        self._name = name
+        self._idle: list[queue.SimpleQueue] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def submit(self, fn: Callable, args: tuple = (), kwargs: dict | None = None) -> _Job:
+        job = _Job(fn, args, kwargs or {})
+        with self._lock:
+            inbox = self._idle.pop() if self._idle else None
+        if inbox is None:
+            inbox = queue.SimpleQueue()
+            threading.Thread(target=self._work, args=(inbox,), name=self._name, daemon=True).start()
+        inbox.put(job)
+        return job
+
+    def _work(self, inbox: queue.SimpleQueue) -> None:
+        while True:
+            job = inbox.get()
+            if job is None:
+                return
+            try:
+                job.result = job.fn(*job.args, **job.kwargs)
+            except BaseException as exc:         # handed to the caller, who raises it
+                job.error = exc
+            job.done.set()
+            with self._lock:
+                if self._closed:
+                    return
+                self._idle.append(inbox)
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            idle, self._idle = self._idle, []
+        for inbox in idle:
+            inbox.put(None)
+
+
+def probe_controller(ip: str, timeout_s: float) -> str:
+    """'' when something at `ip` answers a version request on the command port (502) within `timeout_s`, else
+    why not. The request is the SDK's own framing (trans id, protocol 2, length, register 1)."""
+    deadline = time.monotonic() + timeout_s
+    try:
+        with socket.create_connection((ip, 502), timeout=max(0.05, timeout_s)) as sock:
+            sock.sendall(struct.pack(">HHHB", 1, 2, 1, 1))
+            got = b""
+            while len(got) < 8:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return f"no reply to a version request within {timeout_s:g} s"
+                sock.settimeout(remaining)
+                chunk = sock.recv(64)
+                if not chunk:
+                    return "the controller closed the connection"
+                got += chunk
+            return ""
+    except socket.timeout:
+        return f"no reply within {timeout_s:g} s"
+    except OSError as exc:
+        return exc.strerror or str(exc)
+
+
 class XArmDriver:
     """drivers.types.ArmGripper over xarm.wrapper.XArmAPI (or an object with the same methods, `api`)."""
 
@@ -262,6 +369,8 @@ class XArmDriver:
             raise ArmConfigError("[safety] workspace_min must be below workspace_max on x, y and z")
         if not (max_speed_mm_s > 0 and max_acc_mm_s2 > 0):
             raise ArmConfigError("[arm] max_speed_mm_s and max_acc_mm_s2 must be > 0")
+        if not (connect_timeout_s > 0 and command_timeout_s > 0):
+            raise ArmConfigError("[arm] connect_timeout_s and command_timeout_s must be > 0")
         self.ip = ip
         self.report_type = report_type
         self.check_joint_limit = check_joint_limit
@@ -283,10 +392,56 @@ class XArmDriver:
         self.gripper_start_grace_s = float(gripper_start_grace_s)
         self.clock: Clock = clock or HOST_CLOCK
         self._api = api
+        # api=None: we build the real XArmAPI (probe its address first, bound every call on a worker thread);
+        # an api passed in is the in-process simulator, called directly (connect() still bounded).
+        self._owns_sdk = api is None
+        self._serial = ""
         self._stopped_by_us = False
         self._motion_deadline: float | None = None
         self._motion_started_t: float | None = None
         self._lock = threading.RLock()
+        self._calls = _SdkCalls(f"xarm-call-{ip}")
+        self._budget = threading.local()      # the deadline of the public call running in this thread
+
+    # ------------------------------------------------------------------------------- bounded SDK access
+    @contextlib.contextmanager
+    def _bounded(self, seconds: float, fresh: bool = False):
+        """Every SDK call inside this block ends by now + seconds (or the enclosing block's earlier deadline,
+        unless `fresh`: the stop that ends a failed motion gets its own bound). A deadline is a pair: on our
+        clock and on the host's monotonic clock (the SDK's own timeouts run there); a call is abandoned once
+        both have passed. On hardware the two are the same clock; on the simulated rig it keeps a fast
+        simulation from abandoning network calls early."""
+        outer = getattr(self._budget, "deadline", None)
+        deadline = (self.clock.now() + seconds, time.monotonic() + seconds)
+        if outer is not None and not fresh:
+            deadline = (min(deadline[0], outer[0]), min(deadline[1], outer[1]))
+        self._budget.deadline = deadline
+        try:
+            yield deadline
+        finally:
+            self._budget.deadline = outer
+
+    def _sdk(self, what: str, fn: Callable, *args, **kwargs) -> Any:
+        """One SDK call, abandoned with ArmCommTimeout at min(now + command_timeout_s, the block's deadline)."""
+        clock_deadline = self.clock.now() + self.command_timeout_s
+        wall_deadline = time.monotonic() + self.command_timeout_s
+        outer = getattr(self._budget, "deadline", None)
+        if outer is not None:
+            clock_deadline, wall_deadline = min(clock_deadline, outer[0]), min(wall_deadline, outer[1])
+        if not self._owns_sdk and what != "connect":
+            # The in-process simulator (mock.sim_xarm) answers at once and never blocks: called directly (a
+            # hand-off to a worker costs two thread switches, and the simulated physics holds the GIL).
+            return fn(*args, **kwargs)
+        job = self._calls.submit(fn, args, kwargs)
+        while not job.done.wait(min(max(wall_deadline - time.monotonic(), 0.0), 0.02)):
+            if self.clock.now() >= clock_deadline and time.monotonic() >= wall_deadline:
+                raise ArmCommTimeout(f"xArm {what}: no reply from the controller at {self.ip} within "
+                                     f"{self.command_timeout_s:g} s: check the controller and the cable",
+                                     code=3)
+        if job.error is not None:
+            raise ArmError(f"xArm {what}: the SDK raised {type(job.error).__name__}: {job.error}") \
+                from job.error
+        return job.result
 
     # ------------------------------------------------------------------------------------ connection
     @property
@@ -301,74 +456,83 @@ class XArmDriver:
     def _build_api(self) -> Any:
         XArmAPI, _ = load_sdk()
         with _quiet_stdout():
+            # The pause and command-queue waits of the SDK have no deadline: off (we never pause, never queue).
             return XArmAPI(self.ip, is_radian=False, do_not_open=True, report_type=self.report_type,
                            check_joint_limit=self.check_joint_limit, forbid_uds=self.forbid_uds,
-                           baud_checkset=self.baud_checkset)
+                           baud_checkset=self.baud_checkset, check_is_pause=False, check_cmdnum_limit=False)
 
     def connect(self) -> None:
         """Open the command and report sockets; NoDevice within connect_timeout_s when nothing answers."""
         with self._lock:
+            if self._api is not None and self._api.connected:
+                return
+            t0 = self.clock.now()
+            if self._owns_sdk:
+                why = probe_controller(self.ip, self.connect_timeout_s)
+                if why:
+                    raise NoDevice(f"xArm at {self.ip} unreachable ({why}): check the cable and [arm] ip in the "
+                                   f"config (docs/HARDWARE.md, xArm network)")
             if self._api is None:
                 self._api = self._build_api()
-            if self._api.connected:
-                return
             api = self._api
-            outcome: dict[str, Any] = {}
-            cancelled = threading.Event()
             old_timeout = socket.getdefaulttimeout()
-
-            def attempt() -> None:
-                try:
-                    api.connect()
-                    outcome["ok"] = True
-                except Exception as exc:            # the SDK raises bare Exception('connect socket failed')
-                    outcome["error"] = exc
-                finally:
-                    socket.setdefaulttimeout(old_timeout)
-                    if cancelled.is_set() and outcome.get("ok"):
-                        with contextlib.suppress(Exception):
-                            api.disconnect()
-
-            worker = threading.Thread(target=attempt, name="xarm-connect", daemon=True)
+            remaining = self.connect_timeout_s - (self.clock.now() - t0)
             try:
-                with _quiet_stdout():
-                    worker.start()
-                    worker.join(self.connect_timeout_s)
+                with _quiet_stdout(), self._bounded(max(remaining, 0.05), fresh=True):
+                    try:
+                        self._sdk("connect", api.connect)
+                        ok = bool(api.connected)
+                        why = "not connected"
+                    except ArmCommTimeout:
+                        ok, why = False, "no answer"
+                    except ArmError as exc:             # the SDK raises bare Exception('connect socket failed')
+                        ok, why = False, str(exc.__cause__ or exc)
+                    if not ok:
+                        self._drop_sdk_connection()
+                        self._calls.close()         # no thread of ours stays behind either
+                        self._calls = _SdkCalls(f"xarm-call-{self.ip}")
+                        raise NoDevice(f"xArm at {self.ip} unreachable ({why}): check the cable and [arm] ip in "
+                                       f"the config (docs/HARDWARE.md, xArm network)")
             finally:
                 socket.setdefaulttimeout(old_timeout)
-            if worker.is_alive() or not outcome.get("ok") or not api.connected:
-                cancelled.set()
-                with contextlib.suppress(Exception):
-                    api.disconnect()
-                why = "no answer" if worker.is_alive() else str(outcome.get("error") or "not connected")
-                raise NoDevice(f"xArm at {self.ip} unreachable ({why}): check the cable and [arm] ip in the "
-                               f"config")
             with contextlib.suppress(Exception):
                 api.set_timeout(self.command_timeout_s)
             self._stopped_by_us = False
-            log.info("connected to xArm at %s (%s)", self.ip, getattr(api, "version", "?"))
+            self._serial = ""
+            with contextlib.suppress(ArmError), _quiet_stdout(), self._bounded(self.command_timeout_s, fresh=True):
+                code, sn = _split(self._sdk("get_robot_sn", api.get_robot_sn))
+                if code == 0 and sn:
+                    self._serial = str(sn)
+            log.info("connected to xArm at %s (%s, serial %s)", self.ip, getattr(api, "version", "?"),
+                     self._serial or "unread")
+
+    def _drop_sdk_connection(self) -> None:
+        """Disconnect the SDK (bounded), ending its threads and any SDK loop an abandoned call still runs."""
+        api = self._api
+        if api is None:
+            return
+        with contextlib.suppress(ArmError), self._bounded(1.0, fresh=True):
+            self._sdk("disconnect", api.disconnect)
 
     def reconnect(self) -> None:
         """Drop the sockets and connect again (the SDK never reconnects the command socket by itself).
         The controller keeps its state: call enable() afterwards if it reported an error."""
         with self._lock:
-            if self._api is not None:
-                with contextlib.suppress(Exception):
-                    self._api.disconnect()
+            self._drop_sdk_connection()
             self.connect()
 
     def close(self) -> None:
-        """Stop any motion and disconnect. Safe to call twice."""
+        """Stop any motion and disconnect, within 2 x command_timeout_s. Safe to call twice."""
         with self._lock:
             api = self._api
             if api is None:
                 return
             if api.connected:
-                with contextlib.suppress(Exception):
-                    if api.get_is_moving():
-                        api.set_state(4)
-                with contextlib.suppress(Exception):
-                    api.disconnect()
+                with contextlib.suppress(ArmError), self._bounded(self.command_timeout_s, fresh=True):
+                    if self._sdk("get_state", api.get_state) != (0, 4):
+                        self._sdk("set_state(4)", api.set_state, 4)
+            self._drop_sdk_connection()
+            self._calls.close()
 
     # ---------------------------------------------------------------------------------------- errors
     def _require_api(self) -> Any:
@@ -379,8 +543,8 @@ class XArmDriver:
     def _fresh_errors(self) -> tuple[int, int]:
         """(controller error, warning) read from the controller now; (0, 0) when unreadable."""
         try:
-            code, value = _split(self._api.get_err_warn_code())
-        except Exception:
+            code, value = _split(self._sdk("get_err_warn_code", self._api.get_err_warn_code))
+        except ArmError:
             return 0, 0
         if code == 0 and isinstance(value, (list, tuple)) and len(value) >= 2:
             return int(value[0]), int(value[1])
@@ -398,13 +562,17 @@ class XArmDriver:
         if err in (1, 2, 3):
             return ArmEmergencyStop(f"xArm emergency stop (controller error C{err}: {meaning}) during {what}: "
                                     f"release it, then run enable()", code=code, controller_error=err)
+        if err in (23, 35, 38):
+            return ArmJointLimit(f"xArm limit reached (controller error C{err}: {meaning}) during {what}: the arm "
+                                 f"stopped; move it back inside its range, then run enable()", code=code,
+                                 controller_error=err)
         return ArmControllerError(f"xArm controller error C{err} ({meaning}) during {what}: the arm stopped; "
                                   f"fix the cause, then run enable()", code=code, controller_error=err)
 
     def _gripper_exception(self, what: str, code: int | None = 102) -> ArmError:
         gcode, gerr = -1, 0
-        with contextlib.suppress(Exception):
-            gcode, gerr = _split(self._api.get_gripper_err_code())
+        with contextlib.suppress(ArmError):
+            gcode, gerr = _split(self._sdk("get_gripper_err_code", self._api.get_gripper_err_code))
         err, _ = self._fresh_errors()
         if err:
             return self._controller_exception(err, what, code)
@@ -414,12 +582,16 @@ class XArmDriver:
                             f"{detail}): run enable() to clean and re-enable it", code=code)
 
     def _raise_for(self, code: int, what: str) -> None:
-        """Turn a non-zero SDK code into the matching ArmError (controller errors are read fresh)."""
+        """Turn a non-zero SDK code into the matching ArmError (controller errors are read fresh, except after a
+        reply timeout: asking a controller that did not answer again would only double the wait)."""
         if code == 0:
             return
         if code == -1 or not self._api.connected:
             raise ArmNotConnected(f"xArm {what} failed: not connected (code -1): check the cable, then call "
                                   f"reconnect()", code=-1)
+        if code == 3:
+            raise ArmCommTimeout(f"xArm {what}: the controller did not reply (code 3: {code_meaning(3)}) within "
+                                 f"{self.command_timeout_s:g} s: check the controller and the cable", code=3)
         if code == 102 or code == 103:
             raise self._gripper_exception(what, code)
         err, _ = self._fresh_errors()
@@ -435,9 +607,9 @@ class XArmDriver:
         raise ArmError(f"xArm {what} failed (code {code}: {code_meaning(code)})", code=code)
 
     def _call(self, what: str, fn: Callable, *args, **kwargs) -> Any:
-        """Call one SDK method; raise on a non-zero code; return the value part of the reply."""
+        """Call one SDK method (bounded); raise on a non-zero code; return the value part of the reply."""
         self._require_api()
-        code, value = _split(fn(*args, **kwargs))
+        code, value = _split(self._sdk(what, fn, *args, **kwargs))
         self._raise_for(code, what)
         return value
 
@@ -446,12 +618,13 @@ class XArmDriver:
         return int(self._call("get_state", self._api.get_state))
 
     def enable(self) -> None:
-        """Clear errors and warnings, enable the motors, position mode, ready state; enable the gripper."""
+        """Clear errors and warnings, enable the motors, position mode, ready state; enable the gripper.
+        Bound: 2 x command_timeout_s (motion_enable alone may take a second on the arm)."""
         api = self._require_api()
-        with self._lock:
+        with self._lock, self._bounded(2 * self.command_timeout_s):
             self._call("clean_error", api.clean_error)
             self._call("clean_warn", api.clean_warn)
-            gcode, gerr = _split(api.get_gripper_err_code())
+            gcode, gerr = _split(self._sdk("get_gripper_err_code", api.get_gripper_err_code))
             if gcode == 0 and gerr:
                 self._call("clean_gripper_error", api.clean_gripper_error)
             self._call("motion_enable", api.motion_enable, True)
@@ -463,8 +636,8 @@ class XArmDriver:
                     err, _ = self._fresh_errors()
                     if err:
                         raise self._controller_exception(err, "enable")
-                    raise ArmNotReady(f"xArm did not become ready after enable (state {self._get_state()}): "
-                                      f"check the emergency stop and the controller", code=9)
+                    raise ArmNotReady("xArm did not become ready after enable: check the emergency stop and the "
+                                      "controller", code=9)
                 self.clock.sleep(0.05)
             self._stopped_by_us = False
             self._call("set_gripper_mode(0)", api.set_gripper_mode, 0)
@@ -513,12 +686,22 @@ class XArmDriver:
         rot = max(abs(a - b) for a, b in zip(start[3:], target[3:]))
         return trapezoid_duration(max(dist, rot), speed, acc)
 
-    def _timeout_for(self, duration: float, timeout_s: float | None) -> float:
+    def motion_timeout(self, duration: float, timeout_s: float | None = None) -> float:
+        """The bound of a motion of `duration` seconds: `timeout_s`, or 1.25 x duration + motion_margin_s."""
         if timeout_s is not None:
             if not timeout_s > 0:
                 raise ArmLimitError(f"xArm motion timeout must be > 0 (got {timeout_s})")
             return float(timeout_s)
         return duration * 1.25 + self.motion_margin_s
+
+    def _stop_after(self, exc: ArmError) -> None:
+        """A motion failed: stop the arm (its own bound), then raise `exc`, or ArmStopUnconfirmed from it."""
+        try:
+            self.stop()
+        except ArmStopUnconfirmed as unconfirmed:
+            raise ArmStopUnconfirmed(f"{exc}; and then {unconfirmed}", code=exc.code,
+                                     controller_error=exc.controller_error) from exc
+        raise exc
 
     def _move(self, target: Pose, speed: float, acc: float, timeout_s: float | None, wait: bool,
               what: str) -> None:
@@ -526,106 +709,152 @@ class XArmDriver:
         speed, acc = self._clamp(speed, acc)
         # The lock covers the checks and the command, never the wait: stop() must get through at any time.
         with self._lock:
-            self._ensure_ready(what)
-            start = self.pose()
-            timeout = self._timeout_for(self.expected_duration(start, target, speed, acc), timeout_s)
+            t0 = self.clock.now()
+            try:
+                with self._bounded(self.command_timeout_s):
+                    self._ensure_ready(what)
+                    start = self.pose()
+            except ArmCommTimeout as exc:
+                self._stop_after(exc)      # a motion was asked for and the controller is silent: say so
+            timeout = self.motion_timeout(self.expected_duration(start, target, speed, acc), timeout_s)
+            deadline = t0 + timeout
             x, y, z, roll, pitch, yaw = target
             self._motion_started_t = self.clock.now()
+            self._motion_deadline = deadline
             self._stopped_by_us = False
-            if not wait:
-                code, _ = _split(api.set_position(x=x, y=y, z=z, roll=roll, pitch=pitch, yaw=yaw, speed=speed,
-                                                  mvacc=acc, relative=False, is_radian=False, wait=False))
-                if code != 0:
-                    self._after_motion_failure(code, what)
-                self._motion_deadline = self._motion_started_t + timeout
-                return
-        # wait=True always with an explicit timeout (the SDK waits forever on None and keeps moving on 100).
-        code, _ = _split(api.set_position(x=x, y=y, z=z, roll=roll, pitch=pitch, yaw=yaw, speed=speed,
-                                          mvacc=acc, relative=False, is_radian=False, wait=True,
-                                          timeout=timeout))
-        if code == 100:
-            self.stop()
-            raise ArmTimeout(f"xArm {what} did not finish within {timeout:.1f} s (code 100): the arm has "
-                             f"been stopped", code=100)
-        if code != 0:
-            self._after_motion_failure(code, what)
+            try:
+                with self._bounded(min(self.command_timeout_s, deadline - self.clock.now())):
+                    code, _ = _split(self._sdk(what, api.set_position, x=x, y=y, z=z, roll=roll, pitch=pitch,
+                                               yaw=yaw, speed=speed, mvacc=acc, relative=False, is_radian=False,
+                                               wait=False))
+                    if code != 0:
+                        self._after_motion_failure(code, what)
+            except ArmCommTimeout as exc:
+                # The SDK is stuck (no reply, or in its wait for a controller report): stop the arm, which also
+                # ends that wait, then say so.
+                self._stop_after(ArmTimeout(f"xArm {what}: the motion command was not accepted within "
+                                            f"{self.command_timeout_s:g} s ({exc}); the arm has been stopped",
+                                            code=3))
+            except ArmError as exc:
+                if not isinstance(exc, (ArmNotReady, ArmLimitError, ArmInterrupted, ArmNotConnected)):
+                    self._stop_after(exc)
+                raise
+        if wait:
+            self._wait_idle(deadline, what, interrupted_raises=True)
 
     def _after_motion_failure(self, code: int, what: str) -> None:
-        err, _ = self._fresh_errors()
-        if err:
-            raise self._controller_exception(err, what, code)
+        if code != 3:
+            err, _ = self._fresh_errors()
+            if err:
+                raise self._controller_exception(err, what, code)
         if code == -9 and self._stopped_by_us:
             raise ArmInterrupted(f"xArm {what} interrupted: stop() was called", code=code)
         self._raise_for(code, what)
 
+    def _wait_idle(self, deadline: float, what: str, interrupted_raises: bool) -> None:
+        """Poll the controller on our clock until the motion has ended, at most until `deadline`. Timeout, a lost
+        controller and a controller error stop the arm and raise; our own stop() raises ArmInterrupted (a move)
+        or just ends the wait (wait_motion)."""
+        started = self._motion_started_t if self._motion_started_t is not None else self.clock.now()
+        seen_moving, idle_polls = False, 0
+        try:
+            while True:
+                with self._bounded(max(deadline - self.clock.now(), 0.0) + 0.05):
+                    state = self._get_state()
+                    if state == 1:
+                        seen_moving, idle_polls = True, 0
+                    else:
+                        err, _ = self._fresh_errors()
+                        if err:
+                            raise self._controller_exception(err, what)
+                        if state >= 3 and self._stopped_by_us:
+                            self._motion_deadline = None
+                            if interrupted_raises:
+                                raise ArmInterrupted(f"xArm {what} interrupted: stop() was called", code=-9)
+                            return
+                        idle_polls += 1
+                        # Idle twice after having moved (or for 0.3 s if it never showed motion), or stopped.
+                        if state >= 3 or (idle_polls >= 2 and (seen_moving or self.clock.now() - started >= 0.3)):
+                            self._motion_deadline = None
+                            return
+                if self.clock.now() >= deadline:
+                    raise ArmTimeout(f"xArm {what} still running at its deadline "
+                                     f"({deadline - started:.1f} s): the arm has been stopped", code=100)
+                self.clock.sleep(0.02)
+        except ArmInterrupted:
+            raise
+        except ArmError as exc:
+            self._motion_deadline = None
+            self._stop_after(exc)
+
     def move_to(self, pose: Sequence[float], speed_mm_s: float, acc_mm_s2: float,
                 timeout_s: float | None = None) -> None:
-        """Linear move to a Cartesian pose; blocks until it ends (bounded by `timeout_s` or the computed
-        duration plus margin). Raises ArmLimitError before sending anything if the target is outside the box."""
+        """Linear move to a Cartesian pose; blocks until it ends. Bound: the motion timeout (`timeout_s` or the
+        computed duration x 1.25 + motion_margin_s), plus command_timeout_s for the stop after a failure.
+        Raises ArmLimitError before sending anything if the target is outside the box."""
         target = self._check_pose(pose, "move_to")
         self._move(target, speed_mm_s, acc_mm_s2, timeout_s, wait=True, what="move_to")
 
     def move_z(self, dz_mm: float, speed_mm_s: float, acc_mm_s2: float, timeout_s: float | None = None,
                wait: bool = True) -> None:
-        """Relative move along the base z axis. With wait=False it returns once the motion started: poll
-        read_state()/wait_motion() and call stop() to end it early (the slip reflex)."""
+        """Relative move along the base z axis (bound as move_to). With wait=False it returns once the motion
+        started (bound: command_timeout_s, plus one for the stop after a failure): poll read_state() /
+        wait_motion() and call stop() to end it early (the slip reflex)."""
         if not math.isfinite(dz_mm):
             raise ArmLimitError(f"xArm move_z: dz must be a finite number (got {dz_mm})")
-        here = self.pose()
+        try:
+            here = self.pose()
+        except ArmCommTimeout as exc:
+            self._stop_after(exc)
         target = self._check_pose((here[0], here[1], here[2] + float(dz_mm), *here[3:]), "move_z")
         self._move(target, speed_mm_s, acc_mm_s2, timeout_s, wait=wait, what=f"move_z({dz_mm:+.1f} mm)")
 
     def wait_motion(self, timeout_s: float | None = None) -> None:
         """Block until the arm stops moving, polling the controller on our clock (default bound: the deadline
-        of the last move started with wait=False). On timeout the arm is stopped and ArmTimeout raised; a
-        controller error during the motion raises its ArmError; a stop() just ends the wait."""
+        of the last move started with wait=False), plus command_timeout_s for the stop after a failure. On
+        timeout the arm is stopped and ArmTimeout raised; a controller error during the motion stops the arm
+        and raises its ArmError; a stop() just ends the wait."""
         self._require_api()
         now = self.clock.now()
         if timeout_s is None:
             deadline = self._motion_deadline if self._motion_deadline is not None else now + self.motion_margin_s
         else:
             deadline = now + float(timeout_s)
-        started = self._motion_started_t if self._motion_started_t is not None else now
-        seen_moving, idle_polls = False, 0
-        while True:
-            state = self._get_state()
-            if state == 1:
-                seen_moving, idle_polls = True, 0
-            else:
-                err, _ = self._fresh_errors()
-                if err:
-                    raise self._controller_exception(err, "motion")
-                idle_polls += 1
-                # Idle twice after having moved (or for 0.3 s if it never showed motion), or stopped.
-                if state >= 3 or (idle_polls >= 2 and (seen_moving or self.clock.now() - started >= 0.3)):
-                    self._motion_deadline = None
-                    return
-            if self.clock.now() >= deadline:
-                self.stop()
-                raise ArmTimeout("xArm motion still running at its deadline: the arm has been stopped", code=100)
-            self.clock.sleep(0.02)
+        self._wait_idle(deadline, "motion", interrupted_raises=False)
 
     def stop(self) -> None:
-        """Stop all arm motion at once: set_state(4), confirmed by reading the state (bounded). The arm holds
-        where it is; the next motion command re-arms it (set_state(0))."""
+        """Stop all arm motion at once: set_state(4), confirmed by reading state 4 back, within
+        command_timeout_s. When the stop cannot be confirmed: ArmStopUnconfirmed (the arm may still be moving)
+        and the SDK connection is dropped. The arm holds where it is; the next motion re-arms it."""
         api = self._require_api()      # deliberately no lock: this must interrupt a waiting move
         self._stopped_by_us = True
         self._motion_deadline = None
-        code, _ = _split(api.set_state(4))
-        if code == -1:
-            self._raise_for(code, "stop")
-        deadline = self.clock.now() + min(1.0, self.command_timeout_s)
-        while True:
-            scode, state = _split(api.get_state())
-            if scode != 0 or state == 4 or self.clock.now() >= deadline:
-                break
-            api.set_state(4)
-            self.clock.sleep(0.02)
+        why = ""
+        with self._bounded(self.command_timeout_s, fresh=True):
+            try:
+                code, _ = _split(self._sdk("stop: set_state(4)", api.set_state, 4))
+                while True:
+                    scode, state = _split(self._sdk("stop: get_state", api.get_state))
+                    if scode == 0 and state == 4:
+                        return
+                    if scode != 0:
+                        why = f"get_state returned code {scode}: {code_meaning(scode)}"
+                        break
+                    self.clock.sleep(0.02)
+                    self._sdk("stop: set_state(4)", api.set_state, 4)
+            except ArmError as exc:
+                why = str(exc)
+        log.error("xArm stop not confirmed: %s", why)
+        self._drop_sdk_connection()
+        raise ArmStopUnconfirmed(f"xArm stop could NOT be confirmed ({why}): the arm may still be moving - use the "
+                                 f"emergency stop; the connection was dropped, reconnect() and enable() once the "
+                                 f"arm is safe", code=3)
 
     # ----------------------------------------------------------------------------------------- gripper
     def _read_gripper_pos(self, what: str = "gripper read") -> float:
         api = self._require_api()
-        ret = api.get_gripper_position()
+        with _quiet_stdout():
+            ret = self._sdk(what, api.get_gripper_position)
         if not isinstance(ret, (tuple, list)):
             # Quirk: a bare int (102) instead of (code, pos) while the gripper has a fault.
             raise self._gripper_exception(what, int(ret) if isinstance(ret, int) else 102)
@@ -638,8 +867,8 @@ class XArmDriver:
     def set_gripper_mm(self, opening_mm: float, wait: bool = True, timeout_s: float | None = None,
                        speed: float | None = None) -> None:
         """Command the finger opening (mm, through the calibration table). With wait=True, poll the position
-        until it reaches the target or stops changing for gripper_settle_s (stalled on an object); bounded by
-        timeout_s (default gripper_timeout_s) on our clock."""
+        until it reaches the target or stops changing for gripper_settle_s (stalled on an object). Bound:
+        timeout_s (default gripper_timeout_s) with wait, command_timeout_s without."""
         api = self._require_api()
         lo = self.table.mm_range[0]
         if not (isinstance(opening_mm, (int, float)) and math.isfinite(opening_mm)) or \
@@ -653,63 +882,75 @@ class XArmDriver:
         target_pos = int(round(target))
         sdk_speed = None if speed is None else int(min(max(int(speed), 1), 5000))
         what = f"set_gripper_mm({opening_mm:.1f})"
-        with _quiet_stdout():      # the SDK prints 'xArm Gripper ErrorCode' on a fault
-            code, _ = _split(api.set_gripper_position(target_pos, wait=False, speed=sdk_speed, auto_enable=False,
-                                                      wait_motion=False))
-        self._raise_for(code, what)
-        if not wait:
-            return
         timeout = self.gripper_timeout_s if timeout_s is None else float(timeout_s)
-        t0 = self.clock.now()
-        deadline = t0 + timeout
-        tol, eps = 1.0, 1.5          # SDK units: "arrived" tolerance; change that counts as motion
-        ref_pos, ref_t = self._read_gripper_pos(what), t0
-        while True:
-            self.clock.sleep(self.gripper_poll_s)
-            now = self.clock.now()
-            pos = self._read_gripper_pos(what)
-            if abs(pos - target_pos) <= tol:
+        with self._bounded(timeout if wait else self.command_timeout_s):
+            with _quiet_stdout():      # the SDK prints 'xArm Gripper ErrorCode' on a fault
+                code, _ = _split(self._sdk(what, api.set_gripper_position, target_pos, wait=False, speed=sdk_speed,
+                                           auto_enable=False, wait_motion=False))
+            self._raise_for(code, what)
+            if not wait:
                 return
-            if abs(pos - ref_pos) > eps:
-                ref_pos, ref_t = pos, now
-            elif now - ref_t >= self.gripper_settle_s and now - t0 >= self.gripper_start_grace_s:
-                return              # the fingers stopped short of the target: stalled on the object
-            if now >= deadline:
-                raise ArmTimeout(f"gripper still moving after {timeout:.1f} s ({what}, at "
-                                 f"{self.table.to_mm(pos):.1f} mm)", code=100)
+            t0 = self.clock.now()
+            deadline = t0 + timeout
+            tol, eps = 1.0, 1.5          # SDK units: "arrived" tolerance; change that counts as motion
+            ref_pos, ref_t = self._read_gripper_pos(what), t0
+            while True:
+                self.clock.sleep(self.gripper_poll_s)
+                now = self.clock.now()
+                if now >= deadline:
+                    raise ArmTimeout(f"gripper still moving after {timeout:.1f} s ({what})", code=100)
+                pos = self._read_gripper_pos(what)
+                if abs(pos - target_pos) <= tol:
+                    return
+                if abs(pos - ref_pos) > eps:
+                    ref_pos, ref_t = pos, now
+                elif now - ref_t >= self.gripper_settle_s and now - t0 >= self.gripper_start_grace_s:
+                    return              # the fingers stopped short of the target: stalled on the object
 
     def gripper_mm(self) -> float:
         """The finger opening now (mm), from the gripper's position through the calibration table."""
-        return self.table.to_mm(self._read_gripper_pos("gripper_mm"), clamp=True)
+        with self._bounded(self.command_timeout_s):
+            return self.table.to_mm(self._read_gripper_pos("gripper_mm"), clamp=True)
 
     # ------------------------------------------------------------------------------------------ reading
     def pose(self) -> Pose:
-        value = self._call("get_position", self._require_api().get_position, is_radian=False)
+        """The TCP pose now (bound: command_timeout_s)."""
+        with self._bounded(self.command_timeout_s):
+            value = self._call("get_position", self._require_api().get_position, is_radian=False)
         if not isinstance(value, (list, tuple)) or len(value) < 6:
             raise ArmError(f"xArm get_position returned {value!r}")
         return tuple(float(v) for v in value[:6])  # type: ignore[return-value]
 
     def read_state(self) -> ArmState:
+        """Pose, opening, state and codes read now (bound: command_timeout_s for all four reads)."""
         t = self.clock.now()
-        pose = self.pose()
-        gripper = self.gripper_mm()
-        state = self._get_state()
-        value = self._call("get_err_warn_code", self._api.get_err_warn_code)
+        with self._bounded(self.command_timeout_s):
+            pose = self.pose()
+            gripper = self.gripper_mm()
+            state = self._get_state()
+            value = self._call("get_err_warn_code", self._api.get_err_warn_code)
         err, warn = (int(value[0]), int(value[1])) if isinstance(value, (list, tuple)) else (0, 0)
         return ArmState(t_host=t, pose=pose, gripper_mm=gripper, state=state, error_code=err, warn_code=warn)
 
     def check_fault(self) -> None:
-        """Raise if the controller or the gripper reports an error now (read fresh, not the cached report)."""
+        """Raise if the controller or the gripper reports an error now (read fresh, not the cached report;
+        bound: command_timeout_s)."""
         api = self._require_api()
-        value = self._call("get_err_warn_code", api.get_err_warn_code)
-        if isinstance(value, (list, tuple)) and value and int(value[0]):
-            raise self._controller_exception(int(value[0]), "check_fault")
-        with _quiet_stdout():
-            code, gerr = _split(api.get_gripper_err_code())
-        self._raise_for(code, "get_gripper_err_code")
+        with self._bounded(self.command_timeout_s):
+            value = self._call("get_err_warn_code", api.get_err_warn_code)
+            if isinstance(value, (list, tuple)) and value and int(value[0]):
+                raise self._controller_exception(int(value[0]), "check_fault")
+            with _quiet_stdout():
+                code, gerr = _split(self._sdk("get_gripper_err_code", api.get_gripper_err_code))
+            self._raise_for(code, "get_gripper_err_code")
         if gerr:
             raise GripperError(f"xArm gripper error G{gerr} ({GRIPPER_ERRORS.get(int(gerr), 'unknown')}): run "
                                f"enable() to clean and re-enable it", code=102)
+
+    @property
+    def serial(self) -> str:
+        """The arm's serial number as get_robot_sn() read it at connect ('' if unread)."""
+        return self._serial
 
     def describe(self) -> DeviceInfo:
         api = self._api
@@ -719,16 +960,16 @@ class XArmDriver:
             isinstance(n, int) and n >= 0 for n in numbers) else version
         axis = getattr(api, "axis", 7) if api is not None else 7
         extra: dict[str, Any] = {"controller_version": version, "report_type": self.report_type,
+                                 "type_code": str(getattr(api, "sn", "") or "") if api is not None else "",
                                  "gripper_table": {"pos": list(self.table.pos_points),
                                                    "mm": list(self.table.mm_points)},
                                  "max_opening_mm": self.max_opening_mm, "connected": self.connected}
         if self.connected:
-            with contextlib.suppress(Exception), _quiet_stdout():
-                gcode, gver = _split(api.get_gripper_version())
+            with contextlib.suppress(ArmError), _quiet_stdout(), self._bounded(self.command_timeout_s):
+                gcode, gver = _split(self._sdk("get_gripper_version", api.get_gripper_version))
                 if gcode == 0:
                     extra["gripper_firmware"] = str(gver)
-        return DeviceInfo(kind="arm", model=f"xArm{axis}", serial=str(getattr(api, "sn", "") or ""),
-                          firmware=firmware, address=self.ip,
+        return DeviceInfo(kind="arm", model=f"xArm{axis}", serial=self._serial, firmware=firmware, address=self.ip,
                           mode=f"position mode, report {self.report_type}, max {self.max_speed_mm_s:g} mm/s",
                           sdk=f"xarm-python-sdk {sdk_version()}", extra=extra)
 

@@ -64,7 +64,8 @@ class SimXArmAPI:
 
     AXIS = 7
     FIRMWARE = (2, 5, 0)
-    SERIAL = "XS1300SIM00001"
+    TYPE_CODE = "XS1300"               # the version string's third field (shared by many arms): the SDK's `sn`
+    SERIAL = "XS1300SIM00001"          # the arm's own serial: get_robot_sn()
     CONTROL_BOX_SN = "AC1300SIM00001"
     GRIPPER_FIRMWARE = "3.4.3"
     GRIPPER_FULL_POS = 850
@@ -92,6 +93,7 @@ class SimXArmAPI:
         self._error = 0
         self._warn = 0
         self._cmd_timeout = 10.0
+        self._sn = self.TYPE_CODE        # as the SDK: the version's type code until get_robot_sn() reads the serial
         self._last_tcp_speed = 100.0
         self._last_tcp_acc = 2000.0
         # Gripper (the G1 starts disabled; the SDK's speed register keeps its last value).
@@ -295,7 +297,7 @@ class SimXArmAPI:
 
     @property
     def version(self):
-        return "{},{},{},{},v{}".format(self.AXIS, self.AXIS, self.SERIAL, self.CONTROL_BOX_SN,
+        return "{},{},{},{},v{}".format(self.AXIS, self.AXIS, self.TYPE_CODE, self.CONTROL_BOX_SN[:6],
                                         ".".join(map(str, self.FIRMWARE)))
 
     @property
@@ -304,7 +306,7 @@ class SimXArmAPI:
 
     @property
     def sn(self):
-        return self.SERIAL
+        return self._sn
 
     @property
     def axis(self):
@@ -327,6 +329,7 @@ class SimXArmAPI:
     def get_robot_sn(self):
         if not self._connected:
             return NOT_CONNECTED_GET
+        self._sn = self.SERIAL
         return OK, self.SERIAL
 
     def get_state(self):

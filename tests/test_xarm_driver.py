@@ -228,8 +228,9 @@ def test_move_z_timeout_stops_the_arm_then_the_next_move_works(rig):
     assert rig.arm.pose()[2] == pytest.approx(z_stop + 10)
 
 
-def test_computed_timeout_is_never_none(rig):
-    """Without timeout_s the driver still passes a finite timeout covering the profile plus the margin."""
+def test_motion_never_enters_the_sdks_waits(rig):
+    """The SDK's own wait (wait=True) polls a cached report and runs on past its timeout: the driver always
+    commands wait=False and bounds the motion itself (duration x 1.25 + margin without timeout_s)."""
     seen = []
     real = rig.api.set_position
 
@@ -238,9 +239,11 @@ def test_computed_timeout_is_never_none(rig):
         return real(*args, **kwargs)
 
     rig.api.set_position = spy
+    t0 = rig.clock.now()
     rig.arm.move_z(-40, 20, 200)
-    assert seen[-1]["wait"] is True
-    assert seen[-1]["timeout"] == pytest.approx(trapezoid_duration(40, 20, 200) * 1.25 + rig.arm.motion_margin_s)
+    assert [kw["wait"] for kw in seen] == [False] and "timeout" not in seen[0]
+    assert rig.clock.now() - t0 >= trapezoid_duration(40, 20, 200)
+    assert rig.arm.motion_timeout(2.1) == pytest.approx(2.1 * 1.25 + rig.arm.motion_margin_s)
 
 
 def test_move_z_without_wait_returns_at_once_and_can_be_stopped_mid_lift(rig):
