@@ -97,18 +97,20 @@ class SimXela:
             self._tasks.append(self.clock.every(period, lambda t, s=s: self._send_reading(s, t),
                                                 name=f"xela-{s}", phase_s=period * (s + 0.5) / n))
 
-    def attach_reader(self, driver, name: str = "tactile") -> None:
+    def attach_reader(self, driver, name: str = "tactile", hold_until_first: bool = True) -> None:
         """Make simulated time wait for the tactile driver's reader (drivers.xela.XelaSensors) when it falls more
         than two readings behind. Why so tight: the driver stamps each reading's host time when it decodes it,
         so the clock's lead over the reader is an error in every stamp, and the recorder pairs frames with
         readings (and the baseline averages them) by those stamps. Until the reader's first frame its own
         position is unknown (None); a running reader is then held to the first reading sent, or at unlimited
-        speed the clock runs seconds ahead of it while it starts."""
+        speed the clock runs seconds ahead of it while it starts. `hold_until_first=False` for a reader further
+        down a chain (the XELA server client, mock/xela_server.py): its first data needs simulated time to pass
+        first, so only the chain's own CAN reader may hold the clock before it."""
         period = 1.0 / self.rate_hz
 
         def probe():
             pos = driver.reader_position_s()
-            if pos is not None or self._t_first_sent is None or not driver.running:
+            if pos is not None or self._t_first_sent is None or not driver.running or not hold_until_first:
                 return pos
             return self._t_first_sent - period if driver.last_device_ms is None else None
         self.clock.add_consumer(name, probe, max_lead_s=READER_LEAD_READINGS * period)

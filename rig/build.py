@@ -102,15 +102,13 @@ def build_rig(cfg: dict, mock: bool = False, object_spec=None, sim_speed: float 
 
 def _build_hardware(cfg: dict, start_streams: bool) -> BuiltRig:
     from drivers.realsense import RealSenseCamera
+    from drivers.tactile_source import open_tactile
     from drivers.xarm import open_xarm
-    from drivers.xela import XelaSensors
 
     stack = ExitStack()
     try:
         camera = RealSenseCamera(clock=HOST_CLOCK, **_camera_kwargs(cfg))
-        t = cfg["tactile"]
-        tactile = XelaSensors(interface=t["interface"], channel=t["channel"], bitrate=t["bitrate"],
-                              tty_baudrate=t["tty_baudrate"], clock=HOST_CLOCK, **_tactile_kwargs(cfg))
+        tactile = open_tactile(cfg["tactile"], HOST_CLOCK)      # CAN, a replayed capture or XELA's server
         arm = open_xarm(clock=HOST_CLOCK, **_arm_kwargs(cfg))
         stack.callback(arm.close)
         if start_streams:
@@ -161,7 +159,10 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
         camera = sim.camera.camera          # our RealSense driver over the software device (or the direct one)
         rx = can.Bus(interface="virtual", channel=sim.can_channel)
         stack.callback(rx.shutdown)
-        tactile = XelaSensors(bus=rx, channel=sim.can_channel, clock=clock, **_tactile_kwargs(cfg))
+        if s["tactile"] == "xela_server":       # the simulated sensors behind a simulated XELA server
+            tactile = _sim_xela_server_source(cfg, sim, rx, stack)
+        else:
+            tactile = XelaSensors(bus=rx, channel=sim.can_channel, clock=clock, **_tactile_kwargs(cfg))
         if start_streams:
             camera.start()
             stack.callback(camera.stop)
@@ -169,12 +170,27 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
             stack.callback(tactile.stop)
         # Simulated time waits for our drivers' reader threads rather than outrunning them (the simulated
         # camera registers its own reader).
-        sim.xela.attach_reader(tactile)
+        sim.xela.attach_reader(tactile, hold_until_first=s["tactile"] != "xela_server")
     except BaseException:
         stack.close()
         raise
     devices = RigDevices(arm=arm, camera=camera, tactile=tactile, clock=clock, backend="mock")
     return BuiltRig(devices=devices, cfg=cfg, sim=sim, _stack=stack)
+
+
+def _sim_xela_server_source(cfg: dict, sim, rx, stack: ExitStack):
+    """A simulated XELA server on 127.0.0.1 (an ephemeral port) reading the simulated CAN bus, and our
+    xela_server driver reading it; simulated time waits for the server's CAN reader too."""
+    from drivers.xela_server import XelaServerSensors
+    from mock.xela_server import SimXelaServer
+
+    t = cfg["tactile"]
+    server = SimXelaServer(rx, xela_layout(cfg), sim.clock, rate_hz=t["rate_hz"])
+    server.start()
+    stack.callback(server.stop)
+    sim.xela.attach_reader(server.reader, name="xela-server-can")
+    return XelaServerSensors(server.url, t["server_sensors"], rate_hz=t["rate_hz"], clock=sim.clock,
+                             stale_ms=t["stale_ms"])
 
 
 def _fill_sim_mount_calibration(cfg: dict) -> None:

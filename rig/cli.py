@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "rig.commands.evaluate",
     "rig.commands.experiment",
     "rig.commands.tactile_probe",
+    "rig.commands.tactile_record",
     "rig.commands.monitor",
     "rig.commands.export",
     "rig.commands.show",

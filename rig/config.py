@@ -104,8 +104,9 @@ def validate(cfg: dict) -> None:
         raise ConfigError(f"config [tactile] id_scheme: {t['id_scheme']!r} is not uSPa44, XR1944, XR1844 or table")
     if t["byte_order"] not in ("le", "be"):
         raise ConfigError(f"config [tactile] byte_order: {t['byte_order']!r} is not 'le' or 'be'")
-    if t["interface"] not in ("socketcan", "slcan", "pcan", "virtual"):
-        raise ConfigError(f"config [tactile] interface: {t['interface']!r} is not socketcan, slcan, pcan or virtual")
+    if t["interface"] not in ("socketcan", "slcan", "pcan", "virtual", "replay", "xela_server"):
+        raise ConfigError(f"config [tactile] interface: {t['interface']!r} is not socketcan, slcan, pcan, virtual, "
+                          f"replay or xela_server")
     p = cfg["protocol"]
     if not 0 <= p["stable_trials"] <= p["trials"]:
         raise ConfigError("config [protocol]: stable_trials must be between 0 and trials")

@@ -11,7 +11,8 @@ import pytest
 from can.interfaces.virtual import VirtualBus
 
 from drivers.errors import TactileError
-from drivers.xela import XelaSensors, open_bus, probe_bus
+from drivers.xela import XelaSensors, open_bus
+from drivers.xela_probe import probe_bus
 from drivers.xela_layout import XelaLayout
 
 PERIOD = 0.01

@@ -67,8 +67,8 @@ def _run_hardware(cfg: dict, args) -> int:
     from drivers.clock import HOST_CLOCK
     from drivers.realsense import list_cameras
     from drivers.xarm import open_xarm
-    from drivers.xela import XelaSensors
-    from rig.build import _arm_kwargs, _tactile_kwargs
+    from drivers.tactile_source import open_tactile
+    from rig.build import _arm_kwargs
 
     problems = 0
     try:
@@ -87,17 +87,17 @@ def _run_hardware(cfg: dict, args) -> int:
     except DeviceError as exc:
         problems += 1
         print(f"camera    MISSING: {exc}")
-    t = cfg["tactile"]
     try:
-        tac = XelaSensors(interface=t["interface"], channel=t["channel"], bitrate=t["bitrate"],
-                          tty_baudrate=t["tty_baudrate"], clock=HOST_CLOCK, **_tactile_kwargs(cfg))
+        tac = open_tactile(cfg["tactile"], HOST_CLOCK)       # CAN, a replayed capture or XELA's server
         tac.start()
         try:
             HOST_CLOCK.sleep(min(args.seconds, 2.0))
             for i, info in enumerate(tac.describe()):
                 if tac.stats[i].received == 0:
                     problems += 1
-                    print(f"tactile   MISSING: no readings from controller {tac.layout.controller_ids[i]} on "
+                    who = (f"controller {info.extra['controller_id']}" if "controller_id" in info.extra
+                           else f"server sensor {info.extra['server_sensor']}")
+                    print(f"tactile   MISSING: no readings from {who} on "
                           f"{info.address} in {min(args.seconds, 2.0):g} s: check the sensor's power and cable, "
                           f"then `rig tactile-probe` for the IDs on the bus")
                 else:

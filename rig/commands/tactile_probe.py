@@ -1,45 +1,81 @@
-"""`rig tactile-probe [--config FILE] [--seconds 3] [--mock]`: listen to the CAN bus and print every ID seen,
-its rate and DLC, both byte-order decodes, and a guess of id_scheme / controller_ids / byte_order, so a user
-can pin the XELA layout on new hardware before trusting the decoder. Exit status 1 when no data frame was heard.
+"""`rig tactile-probe [--config FILE] [--seconds 3] [--mock | --replay FILE] [--pressed ROW,COL]`: listen to the
+CAN bus (or read a capture) and print every ID seen, its rate and DLC, both byte-order decodes, and a guess of
+id_scheme / controller_ids / byte_order, so a user can pin the XELA layout on new hardware before trusting the
+decoder. uSPa44 and XR1844 share their IDs; the probe says when only a press tells them apart, and
+`--pressed ROW,COL` (the taxel pressed during the capture) settles it. Exit status 1 when no data frame was
+heard.
 
-With --mock it listens to the simulated sensors (in the configured layout) on a virtual bus, in a minimal
-simulated world built here: the first catalog object on the table, the arm at home.
+With --mock it listens to the simulated sensors (in the configured layout) on a virtual bus; with --replay it
+reads the capture file at once (any format python-can reads), without replaying its timing.
 """
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from drivers.xela import open_bus, probe_bus
+import can
+
+from drivers.xela_capture import CAPTURE_SUFFIXES
 from drivers.xela_layout import XelaLayout
+from drivers.xela_probe import probe_bus, probe_messages
+from rig.commands.tactile_common import check_seconds, configured_bus, simulated_bus, wall_limit
 from rig.config import load_config
 from rig.errors import UserError
 
 
 def register(sub) -> None:
-    p = sub.add_parser("tactile-probe", help="listen to the CAN bus and guess the XELA layout")
+    p = sub.add_parser("tactile-probe", help="listen to the CAN bus (or read a capture) and guess the XELA layout")
     p.add_argument("--config", default=None, help="rig config TOML (default: built-in defaults)")
     p.add_argument("--seconds", type=float, default=3.0, help="how long to listen (default 3)")
-    p.add_argument("--mock", action="store_true", help="probe the simulated sensors on a virtual bus")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--mock", action="store_true", help="probe the simulated sensors on a virtual bus")
+    src.add_argument("--replay", default=None, metavar="FILE", help="analyse a capture file (rig tactile-record)")
+    p.add_argument("--pressed", default=None, metavar="ROW,COL",
+                   help="the one taxel pressed during the capture (tells uSPa44 from XR1844)")
     p.set_defaults(handler=run)
 
 
+def _pressed(value: str | None) -> tuple[int, int] | None:
+    if value is None:
+        return None
+    try:
+        row, col = (int(v) for v in value.split(","))
+    except ValueError:
+        raise UserError(f"--pressed {value!r}: give the taxel as ROW,COL, e.g. 0,0 (rows and columns 0-3)") from None
+    if not (0 <= row <= 3 and 0 <= col <= 3):
+        raise UserError(f"--pressed {value!r}: rows and columns run 0-3")
+    return row, col
+
+
 def run(args: argparse.Namespace) -> int:
-    if not 0 < args.seconds <= 600:
-        raise UserError(f"--seconds must be between 0 and 600 (got {args.seconds:g})")
+    check_seconds(args.seconds)
+    pressed = _pressed(args.pressed)
     cfg = load_config(args.config)
-    t = cfg["tactile"]
-    if args.mock:
-        report = _probe_mock(cfg, args.seconds)
+    if args.replay:
+        report = _probe_file(Path(args.replay), pressed)
     else:
-        bus = open_bus(t["interface"], t["channel"], bitrate=t["bitrate"], tty_baudrate=t["tty_baudrate"])
-        try:
-            report = probe_bus(bus, args.seconds)
-        finally:
-            bus.shutdown()
+        with (simulated_bus(cfg) if args.mock else configured_bus(cfg)) as (bus, clock):
+            report = probe_bus(bus, args.seconds, clock, wall_limit_s=wall_limit(clock, args.seconds),
+                               pressed=pressed)
     print(report.format())
+    t = cfg["tactile"]
     print(f"configured: {XelaLayout.from_config(t).describe()}" if _layout_ok(t) else
           "configured: the [tactile] layout in the config is invalid")
     return 0 if report.ids else 1          # nothing heard: let scripts notice
+
+
+def _probe_file(path: Path, pressed):
+    if path.suffix.lower() not in CAPTURE_SUFFIXES:
+        raise UserError(f"--replay {path}: a capture ends in {', '.join(CAPTURE_SUFFIXES)}")
+    if not path.is_file():
+        raise UserError(f"--replay {path}: no such file (record one with `rig tactile-record --out {path}`)")
+    reader = can.LogReader(str(path))
+    try:
+        return probe_messages(reader, f"capture {path}", pressed=pressed)
+    except Exception as exc:                # python-can's parsers raise what they raise on a damaged file
+        raise UserError(f"--replay {path}: cannot read the capture ({exc})") from None
+    finally:
+        reader.stop()
 
 
 def _layout_ok(t: dict) -> bool:
@@ -48,30 +84,3 @@ def _layout_ok(t: dict) -> bool:
     except Exception:
         return False
     return True
-
-
-def _probe_mock(cfg: dict, seconds: float):
-    from mock.catalog import load_catalog
-    from mock.sim_xela import SimXela, virtual_bus_pair
-    from mock.simclock import SimClock
-    from mock.world import World
-
-    t = cfg["tactile"]
-    layout = XelaLayout.from_config(t)
-    catalog = load_catalog(cfg["sim"]["catalog"] or None)
-    clock = SimClock(speed=cfg["sim"]["speed"])
-    world = World(next(iter(catalog.values())), clock, f_max_n=cfg["gripper"]["force_limit_n"],
-                  seed=cfg["sim"]["seed"])
-    tx, rx = virtual_bus_pair()
-    sim = SimXela(world, clock, tx, layout=layout, rate_hz=t["rate_hz"], seed=cfg["sim"]["seed"])
-    world.start()
-    world.place_object()
-    sim.start()
-    clock.start()
-    try:
-        return probe_bus(rx, seconds, clock, wall_limit_s=seconds / min(clock.speed, 1.0) * 2 + 2)
-    finally:
-        sim.stop()
-        clock.stop()
-        rx.shutdown()
-        tx.shutdown()

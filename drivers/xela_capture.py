@@ -1,0 +1,148 @@
+"""XELA CAN captures: record what is on the bus into a standard python-can log file, and play such a file back
+as a bus, so a capture can be kept, attached to a bug report, probed, or read by the driver as if it were live.
+
+Recording (`record_bus`) writes through python-can's own writers (`can.Logger` picks one by the suffix:
+candump `.log`, Vector `.asc`, `.blf`, `.csv`, `.trc`). It writes every frame, error and remote frames included,
+with the bus's own timestamps, into a hidden `.partial` file next to the target, renamed into place only when
+the capture is complete: an interrupted recording never leaves a file that looks whole.
+
+Playback (`ReplayBus`) is a python-can bus (a `can.BusABC`) over `can.LogReader`, so the XELA driver's own bus
+code path runs unchanged: its reader thread calls `recv(timeout)` and gets the capture's frames with their
+original timestamps, paced at the original timing (frame k comes out at start + (t_k - t_0) / speed of wall
+time). `recv` never waits past its timeout: a long pause in the capture is a silent bus, as it was when
+recorded. After the last frame the bus stays silent and `ended` is true. It cannot send.
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from drivers.clock import HOST_CLOCK
+from drivers.errors import TactileError
+
+CAPTURE_SUFFIXES = (".log", ".asc", ".blf", ".csv", ".trc")
+
+
+def _check_suffix(path: Path) -> None:
+    if path.suffix.lower() not in CAPTURE_SUFFIXES:
+        raise TactileError(f"{path}: a CAN capture must end in {', '.join(CAPTURE_SUFFIXES)} (candump .log and "
+                           f"Vector .asc are the usual ones)")
+
+
+class ReplayBus(can.BusABC):
+    """A capture file played back as a receive-only CAN bus with its original timing."""
+
+    def __init__(self, channel: str, speed: float = 1.0, **kwargs):
+        path = Path(channel)
+        _check_suffix(path)
+        if not path.is_file():
+            raise TactileError(f"CAN capture {path} not found (record one with `rig tactile-record --out {path}`)")
+        if not speed > 0:
+            raise TactileError(f"replay speed must be > 0 (got {speed})")
+        try:
+            self._reader = can.LogReader(str(path))
+            self._messages = iter(self._reader)
+        except Exception as exc:            # a python-can reader raises whatever its format parser raises
+            raise TactileError(f"cannot read the CAN capture {path}: {exc}") from None
+        self.path = path
+        self.speed = float(speed)
+        self.channel_info = f"replay of {path.name}"
+        self.frames_replayed = 0
+        self.ended = False
+        self._pending: can.Message | None = None
+        self._t0: tuple[float, float] | None = None     # (wall, capture time) of the first frame
+        super().__init__(channel=str(path), **kwargs)
+
+    def _next(self) -> can.Message | None:
+        if self._pending is None and not self.ended:
+            try:
+                self._pending = next(self._messages)
+            except StopIteration:
+                self.ended = True
+            except Exception as exc:
+                raise can.CanOperationError(f"the CAN capture {self.path} is damaged after frame "
+                                            f"{self.frames_replayed}: {exc}") from None
+        return self._pending
+
+    def _recv_internal(self, timeout: float | None):
+        msg = self._next()
+        if msg is None:                                 # the capture ended: a silent bus
+            if timeout:
+                time.sleep(timeout)
+            return None, False
+        now = time.monotonic()
+        if self._t0 is None:
+            self._t0 = (now, msg.timestamp)
+        due = self._t0[0] + (msg.timestamp - self._t0[1]) / self.speed
+        wait = due - now
+        if wait > 0:
+            if timeout is not None and wait > timeout:
+                time.sleep(timeout)
+                return None, False
+            time.sleep(wait)
+        self._pending = None
+        self.frames_replayed += 1
+        return msg, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError(f"{self.channel_info} is a recorded capture: nothing can be sent to it")
+
+    def shutdown(self) -> None:
+        try:
+            stop = getattr(self._reader, "stop", None)
+            if stop is not None:
+                stop()
+        finally:
+            super().shutdown()
+
+
+@dataclass
+class CaptureSummary:
+    path: Path
+    frames: int = 0
+    error_frames: int = 0
+    seconds: float = 0.0          # bus time from the first to the last frame written
+
+
+def record_bus(bus: can.BusABC, out: str | os.PathLike, seconds: float, clock=None,
+               wall_limit_s: float | None = None) -> CaptureSummary:
+    """Write every frame `bus` receives during `seconds` of bus time (from its first frame; or, on a silent
+    bus, of `clock` time: the rig clock, host time by default) into `out`. Bounded by `wall_limit_s` of wall time (default 2 * seconds + 2)."""
+    out = Path(out)
+    _check_suffix(out)
+    if not out.parent.is_dir():
+        raise TactileError(f"cannot write {out}: the folder {out.parent} does not exist")
+    tmp = out.with_name(f".{out.stem}.partial{out.suffix}")
+    summary = CaptureSummary(path=out)
+    clock = clock or HOST_CLOCK
+    t_end = clock.now() + seconds
+    wall_end = time.monotonic() + (wall_limit_s if wall_limit_s is not None else 2.0 * seconds + 2.0)
+    first = last = None
+    writer = can.Logger(str(tmp))
+    try:
+        while time.monotonic() < wall_end:
+            msg = bus.recv(timeout=0.05)
+            if msg is None:
+                if clock.now() >= t_end:
+                    break
+                continue
+            if first is None:
+                first = msg.timestamp
+            if msg.timestamp - first >= seconds:
+                break
+            writer.on_message_received(msg)
+            last = msg.timestamp
+            summary.frames += 1
+            summary.error_frames += int(msg.is_error_frame)
+        writer.stop()
+    except BaseException:
+        writer.stop()
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, out)
+    summary.seconds = 0.0 if first is None else last - first
+    return summary
