@@ -3,18 +3,20 @@
 Why this shape: the paper reports CNN-MSTCN on objects it never trained on; with 8 objects the honest use of
 every grasp is to hold each object out once (a fold), train on the others and test on it. Model selection
 must not see the test object, so inside each fold one further training object is the validation object
-(rotating: fold k tests object k and validates on object k+1), and the best epoch is chosen on it alone
-(rig.train keeps the best-validation checkpoint).
+(rotating: fold k tests object k and validates on object k+1): the best epoch, late fusion's camera weight and
+the configuration of the "selected by validation" row (rig.experiment_rows) are chosen on it alone.
 
-Every fold and every model reads one feature cache (OUT/cache/, camera and GelSight frames through the same
-frozen backbone, each frame once), so the 40 runs cost only their small temporal heads.
+Every fold and every row reads the shared feature caches (OUT/cache/: camera frames, raw GelSight frames and
+GelSight change images through the same frozen backbone, each frame once), so the runs cost only their small
+temporal heads.
 
 ```
-OUT/experiment.json                  settings (a rerun with other settings is refused)
-OUT/cache/<key>/                     the shared feature cache (rig.features)
+OUT/experiment.json                  settings (a rerun with other settings is refused; rows may be added)
+OUT/cache/<key>/                     the shared feature caches (rig.features)
 OUT/folds/<test object>/             that fold's dataset manifest (rig.datasets, cache_root = OUT)
-OUT/runs/<model>_<modality>/<test>/  one run (rig.train) + result.json (its test windows' predictions)
-OUT/results.md, OUT/results.json     the paper-style table, per-fold accuracies, 95 % intervals
+OUT/runs/<row>/<test>/               one run (rig.train) + result.json (its validation and test predictions)
+OUT/results.md, OUT/results.json     the table (first row: the default, selected by validation), per-object
+                                     accuracies, 95 % intervals, the ablation, the per-fold choices
 ```
 
 Resumable: a run whose result.json exists is skipped on rerun; an interrupted run continues from its last.pt.
@@ -31,16 +33,29 @@ import math
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from protocols.trial_files import TrialFormatError, atomic_write_json, list_trials
 from rig.errors import UserError
+from rig.experiment_rows import (LATE_GAINS, OPTIONS, SELECTED, LateRow, TrainedRow, late_fusion, parse_row,
+                                 select_by_validation, trained_rows)
 
 SEQ_LEN = 8        # the paper's window for this data (21 frames per grasp -> 14 windows)
-CONFIGS = ("cnn-mstcn/both", "cnn-tcn/both", "cnn-lstm/both", "cnn-mstcn/visual", "cnn-mstcn/tactile")
+# The rows, in table order; the first is the default configuration. See rig.experiment_rows for the grammar.
+DEFAULT_ROWS = (
+    SELECTED,
+    "cnn-mstcn/both", "cnn-mstcn/both+k35", "cnn-mstcn/both+rel", "cnn-mstcn/both+k35+rel",
+    "cnn-tcn/both", "cnn-tcn/both+rel", "cnn-lstm/both", "cnn-lstm/both+rel",
+    "cnn-mstcn/both+change", "cnn-mstcn/both+k35+rel+change", "cnn-mstcn/both+k35+rel+change+cw",
+    "cnn-mstcn/tactile", "cnn-mstcn/tactile+change", "cnn-mstcn/tactile+k35+rel+change",
+    "cnn-mstcn/visual", "cnn-mstcn/visual+k35+rel",
+    "late:cnn-mstcn/tactile+change&cnn-mstcn/visual",
+    "late:cnn-mstcn/tactile+k35+rel+change&cnn-mstcn/visual+k35+rel",
+)
+PAPER_NETWORK = "cnn-mstcn/both"
 # The paper's generalization section, on Li et al.'s data (percent).
 PAPER_ROWS = [
     {"name": "CNN-MSTCN (paper, Li's data)", "accuracy": 79.28, "precision": 77.54, "recall": 82.86, "f1": 80.11},
@@ -53,9 +68,8 @@ _T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 
          2.045, 2.042]
 RESULT = "result.json"
 SETTINGS = "experiment.json"
-# Settings that change the numbers: a rerun into the same OUT must match them.
-_BINDING = ("data", "seq_len", "epochs", "lr", "batch_size", "seed", "backbone", "backbone_weights", "folds",
-            "kernels", "relative")
+# Settings that change the numbers: a rerun into the same OUT must match them (rows are per-row folders).
+_BINDING = ("data", "seq_len", "epochs", "lr", "batch_size", "seed", "backbone", "backbone_weights", "folds")
 
 
 @dataclass
@@ -64,19 +78,15 @@ class ExperimentConfig:
 
     data: str
     out: str
-    epochs: int = 15                      # 40 runs in the 45-minute budget of a 2-core CPU (docs/RESULTS.md)
+    epochs: int = 15
     lr: float = 1e-3
-    batch_size: int = 8
+    batch_size: int = 32                  # 8 is the paper's; 32 makes the 16 trained rows fit 45 min of CPU
     seq_len: int = SEQ_LEN
     seed: int = 0
     backbone: str | None = None           # None: efficientnet_lite0 with its package ImageNet weights
     backbone_weights: str | None = None
-    configs: list[str] = field(default_factory=lambda: list(CONFIGS))
+    rows: list[str] = field(default_factory=lambda: list(DEFAULT_ROWS))
     progress: bool = True
-    # The paper's network (equal kernels, absolute inputs), as docs/RESULTS.md was measured; `rig train`'s own
-    # defaults differ (3,5 and relative inputs).
-    kernels: list[int] = field(default_factory=lambda: [5, 5])
-    relative: bool = False
 
 
 # ------------------------------------------------------------------------------------------------ folds
@@ -106,25 +116,22 @@ def t_interval(values: list[float]) -> dict:
     return {"mean": mean, "sd": sd, "low": mean - half, "high": mean + half, "k": k, "t": t}
 
 
-def _parse_config(name: str) -> tuple[str, str]:
-    from rig.models import ARCHS, MODALITIES
-    model, _, modality = name.partition("/")
-    if model not in ARCHS or modality not in MODALITIES:
-        raise UserError(f"experiment config {name!r} is not MODEL/MODALITY (models {', '.join(ARCHS)}; "
-                        f"modalities {', '.join(MODALITIES)})")
-    return model, modality
-
-
 # ------------------------------------------------------------------------------------------------- runner
 
 class Experiment:
-    """Leave-one-object-out over DATA for several model/modality configs, resumable in OUT."""
+    """Leave-one-object-out over DATA for the given rows, resumable in OUT."""
 
     def __init__(self, cfg: ExperimentConfig, backbone=None, preprocess=None, preprocess_id=None, log=None):
         self.cfg = cfg
         self.out = Path(cfg.out)
         self.data = Path(cfg.data).resolve()
-        self.configs = [_parse_config(c) for c in cfg.configs]
+        self.rows = [r if r == SELECTED else parse_row(r) for r in (x.strip() for x in cfg.rows) if r]
+        names = [r if r == SELECTED else r.name for r in self.rows]
+        if len(set(names)) != len(names):
+            raise UserError(f"rows named twice: {', '.join(sorted({n for n in names if names.count(n) > 1}))}")
+        if not any(r != SELECTED for r in self.rows):
+            raise UserError("no rows to run (give at least one MODEL/MODALITY row)")
+        self.trained = trained_rows([r for r in self.rows if r != SELECTED])
         self.backbone, self.preprocess, self.preprocess_id = backbone, preprocess, preprocess_id
         self.injected = backbone is not None          # tests pass a stand-in backbone
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -178,8 +185,7 @@ class Experiment:
 
     def _caches(self, ds, sources: list[str]) -> dict:
         """The shared caches (one per image source), built over every trial once."""
-        from rig.features import FeatureCache, window_needs
-        from rig.features import default_preprocess
+        from rig.features import FeatureCache, default_preprocess, window_needs
         pre, pid = self.preprocess, self.preprocess_id
         if pre is None:
             pre, pid = default_preprocess()
@@ -198,41 +204,48 @@ class Experiment:
         return caches
 
     # -- one run ------------------------------------------------------------------------------------------
-    def run_dir(self, model: str, modality: str, test: str) -> Path:
-        return self.out / "runs" / f"{model}_{modality}" / test
+    def run_dir(self, row: TrainedRow, test: str) -> Path:
+        return self.out / "runs" / row.folder / test
 
-    def _run(self, model: str, modality: str, fold: dict, ds, caches: dict) -> dict:
+    def _run(self, row: TrainedRow, fold: dict, ds, caches: dict) -> dict:
         from rig.evaluate import compute_metrics
         from rig.models.checkpoint import load_checkpoint
         from rig.train import TrainConfig, WindowBank, predict, train
         import torch
 
-        run = self.run_dir(model, modality, fold["test"])
+        run = self.run_dir(row, fold["test"])
         resume = (run / "last.pt").exists()
         if run.exists() and not resume:
             shutil.rmtree(run)               # started but no epoch finished: nothing worth keeping
         t0 = time.perf_counter()
         weights = None if self.injected else self.settings["backbone"]["weights"]
-        tcfg = TrainConfig(dataset=str(ds.root), out=str(run), model=model, modality=modality,
+        tcfg = TrainConfig(dataset=str(ds.root), out=str(run), model=row.model, modality=row.modality,
                            backbone=self.cfg.backbone, backbone_weights=weights,
                            epochs=self.cfg.epochs, lr=self.cfg.lr, batch_size=self.cfg.batch_size,
                            seed=self.cfg.seed, resume=resume, device="cpu", progress=False,
-                           kernels=list(self.cfg.kernels), relative=self.cfg.relative)
+                           kernels=row.kernels, relative=row.relative, tactile_source=row.tactile_source,
+                           class_weights=row.class_weights)
         summary = train(tcfg, backbone=self.backbone, preprocess=self.preprocess,
                         preprocess_id=self.preprocess_id)
-        net, spec, extra = load_checkpoint(run / "checkpoint.pt")
-        uses_visual = modality in ("visual", "both")
-        uses_tactile = modality in ("tactile", "both")
-        bank = WindowBank(ds, "test", caches["color"] if uses_visual else None, uses_tactile,
-                          caches.get("tactile_color") if uses_tactile else None)
-        probs, loss = predict(net, bank, torch.device("cpu"))
-        y_true, y_pred = bank.labels.tolist(), probs.argmax(1).tolist()
-        m = compute_metrics(y_true, y_pred)
-        result = {"model": model, "modality": modality, "test": fold["test"], "val": fold["val"],
-                  "train": fold["train"], "best_epoch": summary["best"]["epoch"],
-                  "val_acc": summary["best"]["val_acc"], "test_loss": loss, "metrics": m,
-                  "windows": {"trial": bank.trials, "start": bank.starts, "y_true": y_true, "y_pred": y_pred,
-                              "p_stable": [round(float(p), 5) for p in probs[:, 1]]},
+        net, _, _ = load_checkpoint(run / "checkpoint.pt")
+        uses_visual = row.modality in ("visual", "both")
+        split = {}
+        for name in ("val", "test"):
+            bank = WindowBank(ds, name, caches["color"] if uses_visual else None, row.tactile_source is not None,
+                              caches.get(row.tactile_source))
+            probs, loss = predict(net, bank, torch.device("cpu"))
+            logp = torch.log(probs.clamp(min=1e-12))
+            split[name] = {"trial": bank.trials, "start": bank.starts, "y_true": bank.labels.tolist(),
+                           "y_pred": probs.argmax(1).tolist(),
+                           "p_stable": [round(float(p), 5) for p in probs[:, 1]],
+                           "log_odds": [round(float(z), 5) for z in logp[:, 1] - logp[:, 0]], "loss": loss}
+        test = split["test"]
+        result = {"row": row.name, "model": row.model, "modality": row.modality, "options": list(row.options),
+                  "test": fold["test"], "val": fold["val"], "train": fold["train"],
+                  "best_epoch": summary["best"]["epoch"], "val_acc": summary["best"]["val_acc"],
+                  "val_loss": summary["best"]["val_loss"], "test_loss": test.pop("loss"),
+                  "metrics": compute_metrics(test["y_true"], test["y_pred"]), "windows": test,
+                  "val_windows": {k: split["val"][k] for k in ("y_true", "log_odds")},
                   "seconds": time.perf_counter() - t0}
         atomic_write_json(run / RESULT, result)
         return result
@@ -246,30 +259,41 @@ class Experiment:
         self.settings = {"data": str(self.data), "seq_len": self.cfg.seq_len, "epochs": self.cfg.epochs,
                          "lr": self.cfg.lr, "batch_size": self.cfg.batch_size, "seed": self.cfg.seed,
                          "backbone": bb, "backbone_weights": bb["weights"], "folds": folds,
-                         "configs": [f"{m}/{mod}" for m, mod in self.configs],
-                         "kernels": list(self.cfg.kernels), "relative": self.cfg.relative}
+                         "rows": [r if r == SELECTED else r.name for r in self.rows]}
         self._check_settings(self.settings)
-        self.log(f"leave-one-object-out over {len(objects)} objects, {len(self.configs)} configs, "
+        self.log(f"leave-one-object-out over {len(objects)} objects, {len(self.trained)} trained rows, "
                  f"backbone: {bb['note']}")
         datasets = {f["test"]: self._fold_dataset(f) for f in folds}
-        sources = ["color"] if any(mod != "tactile" for _, mod in self.configs) else []
-        if any(mod != "visual" for _, mod in self.configs):
-            sources.append("tactile_color")
+        sources = ["color"] if any(r.modality != "tactile" for r in self.trained) else []
+        sources += sorted({r.tactile_source for r in self.trained if r.tactile_source})
         caches = self._caches(next(iter(datasets.values())), sources)
-        results = []
-        for model, modality in self.configs:
+        by_row: dict[str, dict[str, dict]] = {}
+        for row in self.trained:
+            by_row[row.name] = {}
             for fold in folds:
-                path = self.run_dir(model, modality, fold["test"]) / RESULT
+                path = self.run_dir(row, fold["test"]) / RESULT
                 if path.exists():
-                    results.append(json.loads(path.read_text()))
-                    self.log(f"{model}/{modality} fold {fold['test']}: done before, skipped")
-                    continue
-                r = self._run(model, modality, fold, datasets[fold["test"]], caches)
-                results.append(r)
-                self.log(f"{model}/{modality} fold {fold['test']}: test accuracy {100 * r['metrics']['accuracy']:.1f} %"
-                         f" (best epoch {r['best_epoch']}, val {100 * r['val_acc']:.1f} %, {r['seconds']:.0f} s)")
+                    r = json.loads(path.read_text())
+                    self.log(f"{row.name} fold {fold['test']}: done before, skipped")
+                else:
+                    r = self._run(row, fold, datasets[fold["test"]], caches)
+                    self.log(f"{row.name} fold {fold['test']}: test accuracy {100 * r['metrics']['accuracy']:.1f} %"
+                             f" (best epoch {r['best_epoch']}, val {100 * r['val_acc']:.1f} %, {r['seconds']:.0f} s)")
+                by_row[row.name][fold["test"]] = r
+        for row in self.rows:
+            if isinstance(row, LateRow):
+                by_row[row.name] = {f["test"]: late_fusion(row, by_row[row.tactile.name][f["test"]],
+                                                           by_row[row.visual.name][f["test"]]) for f in folds}
+        if SELECTED in self.rows:
+            candidates = [r.name for r in self.rows if r != SELECTED and r.modality == "both"]
+            if not candidates:
+                raise UserError(f"row {SELECTED!r} chooses among both-modality rows; none is given")
+            by_row[SELECTED] = {r["test"]: r for r in select_by_validation(candidates, by_row, folds)}
+            self.settings["candidates"] = candidates
         self.timings["total_s"] = time.perf_counter() - t_start
-        report = summarize(results, self.settings, self.timings)
+        ordered = [(r if r == SELECTED else r.name) for r in self.rows]
+        report = summarize({name: [by_row[name][f["test"]] for f in folds] for name in ordered}, self.settings,
+                           self.timings)
         write_report(self.out, report)
         return report
 
@@ -281,29 +305,60 @@ def run_experiment(cfg: ExperimentConfig, backbone=None, preprocess=None, prepro
 
 # ------------------------------------------------------------------------------------------------ report
 
-def summarize(results: list[dict], settings: dict, timings: dict) -> dict:
-    """Per config: pooled metrics over all test windows, per-fold accuracies and their 95 % t interval."""
+def _row_info(name: str) -> dict:
+    if name == SELECTED:
+        return {"model": SELECTED, "modality": "both", "options": []}
+    row = parse_row(name)
+    if isinstance(row, LateRow):
+        return {"model": row.model, "modality": "both", "options": []}
+    return {"model": row.model, "modality": row.modality, "options": list(row.options)}
+
+
+def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> dict:
+    """Per row: pooled metrics over all test windows, per-fold accuracies and their 95 % t interval; the
+    per-fold choices of the selected and late-fusion rows; the ablation."""
     from rig.evaluate import compute_metrics
     rows = []
-    for name in settings["configs"]:
-        model, modality = name.split("/")
-        mine = [r for r in results if r["model"] == model and r["modality"] == modality]
+    for name, mine in by_row.items():
         y_true = [y for r in mine for y in r["windows"]["y_true"]]
         y_pred = [y for r in mine for y in r["windows"]["y_pred"]]
-        pooled = compute_metrics(y_true, y_pred)
         folds = {r["test"]: r["metrics"]["accuracy"] for r in mine}
-        rows.append({"config": name, "model": model, "modality": modality, "pooled": pooled,
-                     "fold_accuracy": folds, "fold_interval": t_interval(list(folds.values())),
-                     "best_epochs": {r["test"]: r["best_epoch"] for r in mine},
-                     "train_seconds": sum(r["seconds"] for r in mine)})
-    # the same test windows for every config: the first config's give the label balance of the whole data
-    y = [v for r in results if (r["model"], r["modality"]) == (rows[0]["model"], rows[0]["modality"])
-         for v in r["windows"]["y_true"]] if rows else []
+        row = {"row": name, **_row_info(name), "pooled": compute_metrics(y_true, y_pred),
+               "fold_accuracy": folds, "fold_interval": t_interval(list(folds.values())),
+               "val_accuracy": {r["test"]: r["val_acc"] for r in mine},
+               "best_epochs": {r["test"]: r["best_epoch"] for r in mine},
+               "train_seconds": sum(r["seconds"] for r in mine)}
+        if name == SELECTED:
+            row["chosen"] = {r["test"]: r["chosen"] for r in mine}
+        if name.startswith("late:"):
+            row["camera_gain"] = {r["test"]: r["gain"] for r in mine}
+        rows.append(row)
+    # the same test windows for every row: the first row's give the label balance of the whole data
+    first = next(iter(by_row.values()), [])
+    y = [v for r in first for v in r["windows"]["y_true"]]
     stable = float(np.mean(y)) if y else None
     majority = compute_metrics(y, [1] * len(y)) if y else None
-    return {"settings": settings, "rows": rows, "paper": PAPER_ROWS, "stable_fraction": stable,
+    return {"settings": settings, "rows": rows, "default": rows[0]["row"] if rows else None,
+            "ablation": ablation(rows), "paper": PAPER_ROWS, "stable_fraction": stable,
             "always_stable": majority, "timings": timings,
             "interval": "Student t 95 % interval over the per-fold test accuracies (folds = held-out objects)"}
+
+
+def ablation(rows: list[dict]) -> list[dict]:
+    """For each trained row with options and each of its options: the pooled accuracy it adds over the same row
+    without that option, where that row was run too."""
+    acc = {r["row"]: r["pooled"]["accuracy"] for r in rows}
+    out = []
+    for r in rows:
+        if r["row"] == SELECTED or r["row"].startswith("late:"):
+            continue
+        base = f"{r['model']}/{r['modality']}"
+        for opt in r["options"]:
+            without = base + "".join(f"+{o}" for o in r["options"] if o != opt)
+            if without in acc:
+                out.append({"row": r["row"], "option": opt, "without": without,
+                            "delta": acc[r["row"]] - acc[without]})
+    return out
 
 
 def _pct(v: float) -> str:
@@ -311,16 +366,16 @@ def _pct(v: float) -> str:
 
 
 def format_report(report: dict) -> str:
-    """The paper-style table (Markdown), then per-fold accuracies."""
+    """The table (Markdown; first row = the default), per-object accuracies, the ablation, the choices."""
     s = report["settings"]
     lines = [f"Leave-one-object-out on {len(s['folds'])} objects, seq_len {s['seq_len']}, {s['epochs']} epochs, "
-             f"backbone {s['backbone']['name']} ({s['backbone']['weights']}); pooled over all test windows, "
-             f"positive class = stable.", "",
-             "| model | modality | accuracy % | precision % | recall % | F1 % | fold-mean accuracy % [95 % CI] |",
+             f"batch {s['batch_size']}, backbone {s['backbone']['name']} ({s['backbone']['weights']}); pooled over "
+             f"all test windows, positive class = stable. First row: the default configuration.", "",
+             "| row | modality | accuracy % | precision % | recall % | F1 % | fold-mean accuracy % [95 % CI] |",
              "|---|---|---:|---:|---:|---:|---|"]
     for r in report["rows"]:
         p, ci = r["pooled"], r["fold_interval"]
-        lines.append(f"| {r['model']} | {r['modality']} | {_pct(p['accuracy'])} | {_pct(p['precision'])} | "
+        lines.append(f"| {r['row']} | {r['modality']} | {_pct(p['accuracy'])} | {_pct(p['precision'])} | "
                      f"{_pct(p['recall'])} | {_pct(p['f1'])} | {_pct(ci['mean'])} "
                      f"[{_pct(ci['low'])}, {_pct(ci['high'])}] |")
     if report.get("always_stable"):
@@ -331,11 +386,26 @@ def format_report(report: dict) -> str:
         lines.append(f"| {p['name']} | both | {p['accuracy']:.2f} | {p['precision']:.2f} | {p['recall']:.2f} | "
                      f"{p['f1']:.2f} | - |")
     objects = [f["test"] for f in s["folds"]]
-    lines += ["", "Per-fold test accuracy % (column = held-out object; validation object = the next one):", "",
-              "| model | modality | " + " | ".join(objects) + " |", "|---|---|" + "---:|" * len(objects)]
+    lines += ["", "Per-object test accuracy % (column = held-out object; validation object = the next one):", "",
+              "| row | " + " | ".join(objects) + " |", "|---|" + "---:|" * len(objects)]
     for r in report["rows"]:
         cells = [_pct(r["fold_accuracy"].get(o)) for o in objects]
-        lines.append(f"| {r['model']} | {r['modality']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {r['row']} | " + " | ".join(cells) + " |")
+    for r in report["rows"]:
+        if "chosen" in r:
+            lines += ["", f"Row \"{r['row']}\": the row chosen per fold on the validation object, among "
+                          f"{', '.join(s.get('candidates', []))}:", ""]
+            lines += [f"- {o} (validation {s['folds'][objects.index(o)]['val']}): "
+                      f"{r['chosen'][o]}, validation accuracy {_pct(r['val_accuracy'][o])}" for o in objects]
+        if "camera_gain" in r:
+            lines += ["", f"Row \"{r['row']}\": camera weight g chosen per fold on validation (from "
+                          f"{', '.join(str(g) for g in LATE_GAINS)}): "
+                          + ", ".join(f"{o} {r['camera_gain'][o]}" for o in objects)]
+    if report.get("ablation"):
+        lines += ["", "Ablation: pooled accuracy a change adds over the same row without it (points):", "",
+                  "| row | change | without it | accuracy added |", "|---|---|---|---:|"]
+        for a in report["ablation"]:
+            lines.append(f"| {a['row']} | {OPTIONS[a['option']]} | {a['without']} | {100 * a['delta']:+.2f} |")
     lines += ["", f"95 % CI: {report['interval']}."]
     t = report.get("timings") or {}
     if t.get("total_s") is not None:

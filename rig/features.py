@@ -17,6 +17,7 @@ disjoint share of the missing trials; the files are distinct, so the ranks never
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -27,10 +28,13 @@ from typing import Callable
 import numpy as np
 import torch
 
+from rig.gelsight_change import tactile_change
+
 CACHE_DIR = "cache"
-# Which frames of a trial go through the backbone: the colour camera, or optical tactile frames (a GelSight;
-# Trial.tactile_image), each with its own cache key.
-IMAGE_SOURCES = {"color": "image", "tactile_color": "tactile_image"}
+# Which frames of a trial go through the backbone: the colour camera, optical tactile frames (a GelSight;
+# Trial.tactile_image), or their change since the grasp's first frame (rig.gelsight_change), each with its own
+# cache key. A value is a Trial method name or a function (trial, frame) -> RGB image.
+IMAGE_SOURCES = {"color": "image", "tactile_color": "tactile_image", "tactile_change": tactile_change}
 
 
 def _safe(text: str) -> str:
@@ -193,7 +197,8 @@ class FeatureCache:
 
         for rel in mine:
             trial = read_trial(self.data_dir / rel)
-            load_image = getattr(trial, IMAGE_SOURCES[self.source])
+            source = IMAGE_SOURCES[self.source]
+            load_image = getattr(trial, source) if isinstance(source, str) else functools.partial(source, trial)
             pending[rel] = []
             for frame in todo[rel]:
                 batch.append((rel, frame, self.preprocess(load_image(frame)[None])))

@@ -71,6 +71,9 @@ class TrainConfig:
     kernels: list[int] = field(default_factory=lambda: [3, 5])
     fusion_kernels: list[int] = field(default_factory=lambda: [3, 3])
     relative: bool = True
+    tactile_source: str | None = None    # optical tactile: the rig.features source of its frames (None: the
+                                         # raw frames, "tactile_color"; "tactile_change": minus the first frame)
+    class_weights: bool = False          # cross-entropy weighted by the inverse class frequency of train
     weight_decay: float = 0.0
     resume: bool = False
     device: str = "auto"                 # auto, cpu, cuda
@@ -303,9 +306,14 @@ def _run_config(cfg: TrainConfig, spec: dict, backbone_info: dict | None, ds: Da
 
 def _check_resume(out: Path, cfg: TrainConfig, spec: dict) -> dict:
     try:
-        old = json.loads((out / "config.json").read_text())
+        old = json.loads((out / "config.json").read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise UserError(f"--resume: {out} holds no run (no config.json); start it without --resume") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"--resume: {out / 'config.json'} is not readable JSON ({type(exc).__name__}); start a new "
+                        f"run with another --out") from None
+    if not isinstance(old, dict) or not isinstance(old.get("spec"), dict):
+        raise UserError(f"--resume: {out / 'config.json'} has no model spec; start a new run with another --out")
     if not (out / "last.pt").exists():
         raise UserError(f"--resume: {out} has no last.pt (no epoch finished); start it without --resume")
     if old["spec"] != spec:
@@ -346,6 +354,8 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
     uses_tactile = cfg.modality in ("tactile", "both")
     # optical tactile frames go through the same frozen backbone as the camera frames (their own cache)
     tactile_source = tactile_handler(ds.tactile_kind).image_source if uses_tactile else None
+    if tactile_source and cfg.tactile_source:
+        tactile_source = cfg.tactile_source
     note, backbone_info = "", None
     if uses_visual or tactile_source:
         image_size = _image_size(cfg.image_size)
@@ -387,7 +397,15 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
                             f"start a new run") from None
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise UserError(f"--resume: {out / 'last.pt'} is not a rig training state; start a new run")
-        model.load_state_dict(state["model"])
+        missing = [k for k in ("model", "optimizer", "best", "curve", "epoch") if k not in state]
+        if missing:
+            raise UserError(f"--resume: {out / 'last.pt'} lacks {', '.join(missing)}; start a new run")
+        try:
+            model.load_state_dict(state["model"])
+        except (RuntimeError, TypeError, AttributeError) as exc:    # another architecture's tensors
+            first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+            raise UserError(f"--resume: {out / 'last.pt'} holds another architecture than {out / 'config.json'} "
+                            f"describes ({first}); start a new run with another --out") from None
         opt_state, best, curve = state["optimizer"], state["best"], state["curve"]
         start_epoch = int(state["epoch"]) + 1
     elif (out / "last.pt").exists() or (out / "checkpoint.pt").exists():
@@ -438,6 +456,11 @@ def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, s
         opt.load_state_dict(opt_state)
     sampler = torch.utils.data.DistributedSampler(range(len(train_bank)), num_replicas=ctx.world,
                                                   rank=ctx.rank, shuffle=True, seed=cfg.seed)
+    class_weight = None
+    if cfg.class_weights:        # w_c = N / (2 n_c) over the train windows (a class absent from train: weight 1)
+        counts = torch.bincount(train_bank.labels, minlength=2).double()
+        class_weight = torch.where(counts > 0, counts.sum() / (2 * counts.clamp(min=1)), 1.0).float()
+        class_weight = class_weight.to(ctx.device)
     show = cfg.progress and ctx.main
     epochs = tqdm(range(start_epoch, cfg.epochs + 1), desc="train", unit="epoch", file=sys.stderr,
                   disable=not show, initial=start_epoch - 1, total=cfg.epochs, dynamic_ncols=True)
@@ -453,7 +476,7 @@ def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, s
         for i in steps:
             v, t, y = train_bank.batch(order[i:i + cfg.batch_size], ctx.device)
             logits = net(v, t)
-            loss = nn.functional.cross_entropy(logits, y)
+            loss = nn.functional.cross_entropy(logits, y, weight=class_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

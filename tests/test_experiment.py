@@ -1,8 +1,10 @@
-"""`rig experiment li2018` on a tiny synthetic optical dataset: folds, no leakage, table/JSON, resume, refusals."""
+"""`rig experiment li2018` on a tiny synthetic optical dataset and on the shared Li sample: folds, no leakage,
+rows (trained, late fusion, selection by validation), table/JSON, resume, refusals."""
 from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,13 +14,21 @@ import rig.cli
 import rig.train
 from protocols.trial_files import TrialWriter, trial_name
 from rig.errors import UserError
-from rig.experiment import ExperimentConfig, fold_plan, run_experiment, t_interval
+from rig.experiment import ExperimentConfig, ablation, fold_plan, run_experiment, t_interval
+from rig.experiment_rows import SELECTED, late_fusion, parse_row, select_by_validation
 from tests.conftest_learning import TinyBackbone, tiny_preprocess
 
 TINY = {"preprocess": tiny_preprocess, "preprocess_id": "tiny"}
 OBJECTS = ("bottle", "cup", "mug")
-CONFIGS = ["cnn-mstcn/both", "cnn-mstcn/tactile"]
+TACTILE, VISUAL = "cnn-lstm/tactile+change", "cnn-lstm/visual"
+LATE = f"late:{TACTILE}&{VISUAL}"
+# cnn-lstm: the cheapest head (the MS-TCN rows share every code path but the model's)
+ROWS = [SELECTED, "cnn-lstm/both", "cnn-lstm/both+change", TACTILE, VISUAL, LATE]
+TRAINED = ["cnn-lstm/both", "cnn-lstm/both+change", TACTILE, VISUAL]
 N_FRAMES = 10
+SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "li2018-sample"
+if not SAMPLE.is_dir():
+    SAMPLE = Path("/work/shared/data/li2018-sample")
 
 
 def _optical_trial(data: Path, obj: str, index: int, label: int, shade: int) -> None:
@@ -52,8 +62,8 @@ def data(tmp_path_factory):
 
 
 def _cfg(data, out, **kw):
-    return ExperimentConfig(data=str(data), out=str(out), **{"epochs": 2, "seq_len": 4, "progress": False,
-                                                             "configs": list(CONFIGS), **kw})
+    return ExperimentConfig(data=str(data), out=str(out), **{"epochs": 1, "seq_len": 4, "progress": False,
+                                                             "rows": list(ROWS), **kw})
 
 
 @pytest.fixture(scope="module")
@@ -84,6 +94,70 @@ def test_t_interval_matches_the_formula():
     assert math.isnan(t_interval([0.8])["low"])
 
 
+
+def test_row_names_parse_to_their_training_options_and_bad_ones_are_refused():
+    row = parse_row("cnn-mstcn/both+change+rel+k35")
+    assert row.name == "cnn-mstcn/both+k35+rel+change"                # canonical option order
+    assert (row.kernels, row.relative, row.tactile_source, row.class_weights) == ([3, 5], True,
+                                                                                  "tactile_change", False)
+    paper = parse_row("cnn-mstcn/both")
+    assert (paper.kernels, paper.relative, paper.tactile_source) == ([5, 5], False, "tactile_color")
+    assert parse_row(VISUAL).tactile_source is None and parse_row("cnn-lstm/tactile+cw").class_weights
+    late = parse_row(LATE)
+    assert (late.tactile.name, late.visual.name) == (TACTILE, VISUAL)
+    for bad, why in [("cnn-mstcn/both+k7", "unknown"), ("cnn-mstcn/both+rel+rel", "repeated"),
+                     ("resnet/both", "MODEL/MODALITY"), ("cnn-mstcn/visual+change", "GelSight"),
+                     (f"late:{VISUAL}&{TACTILE}", "tactile-only row, then a visual-only")]:
+        with pytest.raises(UserError, match=why):
+            parse_row(bad)
+
+
+def _fold_result(test, val_acc, val_loss, test_correct):
+    y = [0, 1, 1, 0]
+    return {"test": test, "val": "v", "train": [], "val_acc": val_acc, "val_loss": val_loss, "best_epoch": 1,
+            "metrics": {"accuracy": float(np.mean(test_correct))}, "seconds": 1.0,
+            "windows": {"trial": [f"{test}/t"] * 4, "start": [0, 1, 2, 3], "y_true": y,
+                        "y_pred": [t if c else 1 - t for t, c in zip(y, test_correct)]}}
+
+
+def test_selection_reads_the_validation_object_only():
+    folds = [{"test": "a"}, {"test": "b"}]
+    # row "good_on_test" is perfect on the test objects but worse on validation: it must not be chosen
+    by_row = {"good_on_test": {o: _fold_result(o, 0.6, 0.5, [1, 1, 1, 1]) for o in "ab"},
+              "good_on_val": {o: _fold_result(o, 0.9, 0.9, [0, 0, 1, 1]) for o in "ab"},
+              "tie_lower_loss": {o: _fold_result(o, 0.9, 0.3 if o == "b" else 0.95, [1, 0, 0, 0]) for o in "ab"}}
+    chosen = select_by_validation(list(by_row), by_row, folds)
+    assert [c["chosen"] for c in chosen] == ["good_on_val", "tie_lower_loss"]
+    assert [c["row"] for c in chosen] == [SELECTED] * 2
+    assert chosen[0]["windows"] == by_row["good_on_val"]["a"]["windows"]
+
+
+def test_late_fusion_picks_the_camera_weight_on_validation():
+    row = parse_row(LATE)
+    yv, yt = [1, 1, 0, 0], [1, 0, 1, 0]
+    tac = {"row": TACTILE, "test": "a", "val": "b", "train": [],
+           "val_windows": {"y_true": yv, "log_odds": [2.0, 1.0, -1.0, 0.5]},          # wrong on the last one
+           "windows": {"trial": ["a/t"] * 4, "start": [0, 1, 2, 3], "y_true": yt, "log_odds": [1, -1, 1, -1]}}
+    vis = {"row": VISUAL, "test": "a", "val": "b", "train": [],
+           "val_windows": {"y_true": yv, "log_odds": [-5.0, 0.0, 0.0, -2.2]},   # g 0.25 right; 0.5+ breaks the first
+           "windows": {"trial": ["a/t"] * 4, "start": [0, 1, 2, 3], "y_true": yt, "log_odds": [-9, 9, -9, 9]}}
+    r = late_fusion(row, tac, vis)
+    assert r["gain"] == 0.25 and r["val_acc"] == 1.0
+    # the camera is wrong on every test window; at g = 0.25 it still flips all of them: the test outcome of
+    # the weight chosen on validation is reported as it is
+    assert r["windows"]["y_pred"] == [0, 1, 0, 1] and r["metrics"]["accuracy"] == 0.0
+    vis["val_windows"]["log_odds"] = [-5.0, -5.0, 5.0, 5.0]                            # a useless camera
+    assert late_fusion(row, tac, vis)["gain"] == 0.0
+
+
+def test_ablation_compares_each_option_with_the_row_without_it():
+    rows = [{"row": r, **{"model": r.split("/")[0], "modality": r.split("/")[1].split("+")[0]},
+             "options": parse_row(r).options, "pooled": {"accuracy": acc}}
+            for r, acc in [("cnn-mstcn/both", 0.7), ("cnn-mstcn/both+rel", 0.75), ("cnn-mstcn/both+rel+change", 0.8)]]
+    got = {(a["row"], a["option"]): round(a["delta"], 6) for a in ablation(rows)}
+    assert got == {("cnn-mstcn/both+rel", "rel"): 0.05, ("cnn-mstcn/both+rel+change", "change"): 0.05}
+
+
 def test_no_leakage_of_the_held_out_object(finished):
     out, report, _, _ = finished
     folds = report["settings"]["folds"]
@@ -93,62 +167,85 @@ def test_no_leakage_of_the_held_out_object(finished):
         split_of = {o: v["split"] for o, v in manifest["objects"].items()}
         assert split_of[f["test"]] == "test" and split_of[f["val"]] == "val"
         assert all(w["object"] != f["test"] for w in manifest["windows"] if w["split"] != "test")
-        for cfg in CONFIGS:
-            run = out / "runs" / cfg.replace("/", "_") / f["test"]
-            trained_on = json.loads((run / "config.json").read_text())["dataset"]["objects"]
+        for name in TRAINED:
+            run = out / "runs" / name.replace("/", "_") / f["test"]
+            config = json.loads((run / "config.json").read_text())
+            trained_on = config["dataset"]["objects"]
             assert [o for o, s in trained_on.items() if s == "test"] == [f["test"]]
             result = json.loads((run / "result.json").read_text())
-            tested = {t.split("/")[0] for t in result["windows"]["trial"]}
-            assert tested == {f["test"]}
+            assert {t.split("/")[0] for t in result["windows"]["trial"]} == {f["test"]}
             assert len(result["windows"]["y_true"]) == 4 * (N_FRAMES - 4 + 1)   # 4 grasps x 7 windows
+            assert config["args"]["tactile_source"] == parse_row(name).tactile_source
+
+
+def test_the_selected_row_comes_first_and_is_the_validation_best_of_each_fold(finished):
+    out, report, _, _ = finished
+    saved = json.loads((out / "results.json").read_text())
+    assert [r["row"] for r in saved["rows"]] == ROWS and saved["default"] == SELECTED
+    md = (out / "results.md").read_text()
+    assert md.index(f"| {SELECTED} |") < md.index("| cnn-lstm/both |")
+    rows = {r["row"]: r for r in saved["rows"]}
+    sel = rows[SELECTED]
+    candidates = ["cnn-lstm/both", "cnn-lstm/both+change", LATE]
+    assert saved["settings"]["candidates"] == candidates
+    for obj in OBJECTS:
+        best = max(candidates, key=lambda c: (rows[c]["val_accuracy"][obj], -candidates.index(c)))
+        assert rows[best]["val_accuracy"][obj] == rows[sel["chosen"][obj]]["val_accuracy"][obj]
+        assert sel["fold_accuracy"][obj] == rows[sel["chosen"][obj]]["fold_accuracy"][obj]
+    assert set(rows[LATE]["camera_gain"].values()) <= {0.0, 0.25, 0.5, 1.0}
 
 
 def test_table_and_json_are_written_with_the_papers_numbers(finished):
     out, report, _, _ = finished
     md = (out / "results.md").read_text()
     saved = json.loads((out / "results.json").read_text())
-    assert [r["config"] for r in saved["rows"]] == CONFIGS
-    assert "79.28" in md and "73.09" in md and "| cnn-mstcn | tactile |" in md and "95 % CI" in md
+    assert "79.28" in md and "73.09" in md and f"| {TACTILE} | tactile |" in md and "95 % CI" in md
+    assert "Ablation" in md and "| cnn-lstm/both+change | GelSight change images | cnn-lstm/both |" in md
     for row in saved["rows"]:
         assert set(row["fold_accuracy"]) == set(OBJECTS)
-        results = [json.loads((out / "runs" / row["config"].replace("/", "_") / o / "result.json").read_text())
+        assert row["pooled"]["n"] == 3 * 28
+        assert f"{100 * row['pooled']['accuracy']:.2f}" in md
+    for name in TRAINED:
+        row = next(r for r in saved["rows"] if r["row"] == name)
+        results = [json.loads((out / "runs" / name.replace("/", "_") / o / "result.json").read_text())
                    for o in OBJECTS]
         assert row["fold_accuracy"] == {r["test"]: r["metrics"]["accuracy"] for r in results}
         y_true = sum((r["windows"]["y_true"] for r in results), [])
         y_pred = sum((r["windows"]["y_pred"] for r in results), [])
-        assert row["pooled"]["n"] == len(y_true) == 3 * 28
         assert row["pooled"]["accuracy"] == pytest.approx(np.mean(np.array(y_true) == np.array(y_pred)))
-        assert f"{100 * row['pooled']['accuracy']:.2f}" in md
     assert saved["stable_fraction"] == pytest.approx(0.5)
 
 
-def test_the_cache_is_built_once_for_all_folds_and_models(finished):
+def test_each_cache_is_built_once_for_all_folds_and_rows(finished):
     out, _, bb, _ = finished
-    assert bb.frames_seen == 2 * len(OBJECTS) * 4 * N_FRAMES          # camera + gel, every frame exactly once
-    assert sorted(p.name for p in (out / "cache").iterdir()) == ["tiny__fixed__tiny",
-                                                                 "tiny__fixed__tiny__tactile_color"]
+    assert bb.frames_seen == 3 * len(OBJECTS) * 4 * N_FRAMES    # camera, gel, gel change: every frame once
+    assert sorted(p.name for p in (out / "cache").iterdir()) == [
+        "tiny__fixed__tiny", "tiny__fixed__tiny__tactile_change", "tiny__fixed__tiny__tactile_color"]
 
 
 def test_rerun_skips_finished_folds_and_redoes_only_the_missing_one(finished, data):
     out, first, _, _ = finished
-    redo = out / "runs" / "cnn-mstcn_tactile" / "cup"
-    kept = out / "runs" / "cnn-mstcn_both" / "mug" / "result.json"
+    redo = out / "runs" / "cnn-lstm_tactile+change" / "cup"
+    kept = out / "runs" / "cnn-lstm_both" / "mug" / "result.json"
     kept_mtime = kept.stat().st_mtime_ns
     (redo / "result.json").unlink()
     bb, log = TinyBackbone(), []
     again = run_experiment(_cfg(data, out), backbone=bb, log=log.append, **TINY)
-    assert bb.frames_seen == 0                                        # the shared cache was complete
-    assert sum("skipped" in line for line in log) == 2 * len(OBJECTS) - 1
-    assert any(line.startswith("cnn-mstcn/tactile fold cup: test accuracy") for line in log)
+    assert bb.frames_seen == 0                                        # the shared caches were complete
+    assert sum("skipped" in line for line in log) == len(TRAINED) * len(OBJECTS) - 1
+    assert any(line.startswith(f"{TACTILE} fold cup: test accuracy") for line in log)
     assert kept.stat().st_mtime_ns == kept_mtime and (redo / "result.json").exists()
     # the redone fold resumed from its finished last.pt: same checkpoint, same predictions
-    assert again["rows"][1]["fold_accuracy"] == first["rows"][1]["fold_accuracy"]
+    for a, b in zip(again["rows"], first["rows"]):
+        assert (a["row"], a["fold_accuracy"], a["val_accuracy"]) == (b["row"], b["fold_accuracy"], b["val_accuracy"])
 
 
 def test_other_settings_into_the_same_folder_are_refused(finished, data):
     out = finished[0]
     with pytest.raises(UserError, match="other settings .*epochs"):
-        run_experiment(_cfg(data, out, epochs=3), backbone=TinyBackbone(), **TINY)
+        run_experiment(_cfg(data, out, epochs=2), backbone=TinyBackbone(), **TINY)
+    with pytest.raises(UserError, match="chooses among both-modality rows"):
+        run_experiment(_cfg(data, out, rows=[SELECTED, TACTILE]), backbone=TinyBackbone(), **TINY)
 
 
 def test_array_tactile_data_is_refused(tmp_path):
@@ -158,14 +255,48 @@ def test_array_tactile_data_is_refused(tmp_path):
         run_experiment(_cfg(data, tmp_path / "out"), backbone=TinyBackbone(), **TINY)
 
 
-def test_cli_runs_and_prints_the_table(data, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(rig.cli, "COMMAND_MODULES", ["rig.commands.experiment"])
+def _cli(argv, monkeypatch) -> int:
+    monkeypatch.setattr(rig.cli, "COMMAND_MODULES", ["rig.commands.experiment", "rig.commands.import_cmd"])
     monkeypatch.setattr(rig.train, "load_backbone", lambda name, weights: TinyBackbone())
-    code = rig.cli.main(["experiment", "li2018", "--data", str(data), "--out", str(tmp_path / "e"), "--epochs", "1",
-                         "--seq-len", "4", "--configs", "cnn-lstm/both", "--no-progress"])
+    return rig.cli.main(argv)
+
+
+def test_cli_runs_and_prints_the_table(data, tmp_path, monkeypatch, capsys):
+    code = _cli(["experiment", "li2018", "--data", str(data), "--out", str(tmp_path / "e"), "--epochs", "1",
+                 "--seq-len", "4", "--rows", "cnn-lstm/both", "--no-progress"], monkeypatch)
     out = capsys.readouterr().out
-    assert code == 0 and "| cnn-lstm | both |" in out and "79.28" in out
+    assert code == 0 and "| cnn-lstm/both | both |" in out and "79.28" in out
     assert (tmp_path / "e" / "results.md").exists()
-    assert rig.cli.main(["experiment", "li2018", "--data", str(tmp_path / "nope"), "--out",
-                         str(tmp_path / "e2"), "--no-progress"]) == 2
+    assert _cli(["experiment", "li2018", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "e2"),
+                 "--no-progress"], monkeypatch) == 2
     assert "not found" in capsys.readouterr().err
+    assert _cli(["experiment", "li2018", "--data", str(data), "--out", str(tmp_path / "e3"), "--rows",
+                 "cnn-mstcn/both+k9", "--no-progress"], monkeypatch) == 2
+    assert "unknown" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not (SAMPLE / "data" / "object001_result.dat").exists(), reason="shared Li sample not present")
+def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys):
+    """`rig import li2018` then `rig experiment li2018` (the paper's row, a change-image row, late fusion, the
+    selection) on the shared sample's two grasps under three object names (leave-one-object-out needs three);
+    the backbone is the tiny stand-in."""
+    src = tmp_path / "src" / "data"
+    for obj in ("object001", "object002", "object003"):
+        for folder in (SAMPLE / "data" / "object001").iterdir():
+            (src / obj / folder.name).mkdir(parents=True)
+            for f in folder.iterdir():
+                os.symlink(f, src / obj / folder.name / f.name)
+        (src / f"{obj}_result.dat").write_text((SAMPLE / "data" / "object001_result.dat").read_text())
+    assert _cli(["import", "li2018", str(tmp_path / "src"), "--data", str(tmp_path / "data")], monkeypatch) == 0
+    rows = [SELECTED, "cnn-mstcn/both", "cnn-lstm/both+rel+change", "cnn-lstm/tactile+change", "cnn-lstm/visual",
+            "late:cnn-lstm/tactile+change&cnn-lstm/visual"]
+    argv = ["experiment", "li2018", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "exp"),
+            "--epochs", "1", "--rows", ",".join(rows), "--no-progress"]
+    assert _cli(argv, monkeypatch) == 0
+    saved = json.loads((tmp_path / "exp" / "results.json").read_text())
+    assert [r["row"] for r in saved["rows"]] == rows and saved["default"] == SELECTED
+    assert all(r["pooled"]["n"] == 3 * 2 * 14 for r in saved["rows"])     # 2 grasps x 14 windows per fold
+    assert set(saved["rows"][0]["chosen"].values()) <= set(saved["settings"]["candidates"])
+    capsys.readouterr()
+    assert _cli(argv, monkeypatch) == 0                                 # a rerun trains nothing
+    assert "test accuracy" not in capsys.readouterr().err

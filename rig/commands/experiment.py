@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 
-from rig.commands.train import parse_kernels
 from rig.errors import UserError
 
 
@@ -17,10 +16,10 @@ def register(sub) -> None:
     li.add_argument("--out", default="runs/li2018",
                     help="experiment folder (cache, folds, runs, results.md/json); rerun to resume")
     li.add_argument("--epochs", type=int, default=15,
-                    help="epochs per run (default 15: the 40 runs fit the 45-minute CPU budget; the best epoch is "
-                         "chosen on the validation object)")
+                    help="epochs per run (default 15; the best epoch is chosen on the validation object)")
     li.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate")
-    li.add_argument("--batch-size", type=int, default=8)
+    li.add_argument("--batch-size", type=int, default=32,
+                    help="training batch (default 32: every row fits the 45-minute CPU budget; the paper used 8)")
     li.add_argument("--seq-len", type=int, default=8, help="frames per window (8, as the paper on this data)")
     li.add_argument("--seed", type=int, default=0)
     li.add_argument("--backbone", default=None, choices=("resnet18", "resnet34", "efficientnet_lite0"),
@@ -28,26 +27,24 @@ def register(sub) -> None:
                          "with its package ImageNet weights; resnet34 needs --backbone-weights)")
     li.add_argument("--backbone-weights", default=None,
                     help="torchvision-format state-dict FILE, 'package' (efficientnet_lite0) or 'random'")
-    li.add_argument("--configs", default=None,
-                    help="comma-separated MODEL/MODALITY to run (default: cnn-mstcn/both, cnn-tcn/both, "
-                         "cnn-lstm/both, cnn-mstcn/visual, cnn-mstcn/tactile)")
-    li.add_argument("--kernels", type=parse_kernels, default=[5, 5],
-                    help="branch kernels (default 5,5: the paper's network, as docs/RESULTS.md)")
-    li.add_argument("--relative", action=argparse.BooleanOptionalAction, default=False,
-                    help="window-relative inputs (default off: the paper's inputs)")
+    li.add_argument("--rows", default=None,
+                    help="comma-separated rows to run, in table order (default: the selection by validation, "
+                         "the paper's network and its variants, tactile-only, visual-only and late-fusion rows; "
+                         "MODEL/MODALITY[+k35][+rel][+change][+cw], late:TACTILE_ROW&VISUAL_ROW, or "
+                         "'selected by validation'; docs/RESULTS.md)")
     li.add_argument("--no-progress", action="store_true", help="no progress bars")
     li.set_defaults(handler=_li2018)
 
 
 def _li2018(args: argparse.Namespace) -> int:
-    from rig.experiment import CONFIGS, ExperimentConfig, format_report, run_experiment
+    from rig.experiment import DEFAULT_ROWS, ExperimentConfig, format_report, run_experiment
     if args.epochs < 1 or args.batch_size < 1 or args.seq_len < 1 or not args.lr > 0:
         raise UserError("--epochs, --batch-size and --seq-len must be at least 1 and --lr above 0")
-    configs = [c.strip() for c in args.configs.split(",") if c.strip()] if args.configs else list(CONFIGS)
+    rows = [c.strip() for c in args.rows.split(",") if c.strip()] if args.rows else list(DEFAULT_ROWS)
     cfg = ExperimentConfig(data=args.data, out=args.out, epochs=args.epochs, lr=args.lr,
                            batch_size=args.batch_size, seq_len=args.seq_len, seed=args.seed,
-                           backbone=args.backbone, backbone_weights=args.backbone_weights, configs=configs,
-                           progress=not args.no_progress, kernels=args.kernels, relative=args.relative)
+                           backbone=args.backbone, backbone_weights=args.backbone_weights, rows=rows,
+                           progress=not args.no_progress)
     report = run_experiment(cfg)
     print(format_report(report), end="")
     print(f"wrote {args.out}/results.md and {args.out}/results.json")
