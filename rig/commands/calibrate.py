@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 
 from protocols.calibration import calibrate
+from protocols.hooks import combine
 from rig.app_hooks import rig_hooks
 from rig.commands.acquire_common import ProgressBar, check_data_dir, resolve_object
 from rig.commands.common import add_rig_args, load_cfg_from_args, sim_speed_from_args
+from rig.commands.view_args import add_view_args, open_view
 
 
 def register(sub) -> None:
@@ -22,6 +24,7 @@ def register(sub) -> None:
     p.add_argument("--mass-g", type=float, default=None)
     p.add_argument("--yes", action="store_true", help="do not prompt the operator to place the object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_view_args(p)
     p.set_defaults(handler=run)
 
 
@@ -43,12 +46,13 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"object '{info.name}' is {info.width_mm:g} mm wide: outside the gripper's usable range "
                         f"(0, {cfg['gripper']['max_opening_mm']:g}] mm")
     speed = sim_speed_from_args(args)
-    with build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
+    with open_view(args) as view, build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
         built.devices.arm.enable()
         bar = ProgressBar(f"calibrate {info.name}", args.max_attempts, quiet=args.quiet)
         try:
-            result = calibrate(built.devices, cfg, data_dir, info, rig_hooks(built, args.yes), judge=args.judge,
-                               tolerance=args.tolerance, max_attempts=args.max_attempts, progress=bar,
+            result = calibrate(built.devices, cfg, data_dir, info, combine(rig_hooks(built, args.yes), view),
+                               judge=args.judge, tolerance=args.tolerance, max_attempts=args.max_attempts,
+                               progress=bar,
                                ask=_ask if args.judge == "ask" else None)
         finally:
             bar.close()

@@ -10,6 +10,7 @@ from protocols.widths import parse_widths
 from rig.app_hooks import rig_hooks
 from rig.commands.acquire_common import ProgressBar, check_data_dir, resolve_object
 from rig.commands.common import add_rig_args, load_cfg_from_args, sim_speed_from_args
+from rig.commands.view_args import add_view_args, open_view
 from rig.errors import UserError
 
 
@@ -39,6 +40,7 @@ def register(sub) -> None:
                    help="consecutive frames at or above the threshold before a slip decision (default 1)")
     m.add_argument("--monitor-threads", type=int, default=None,
                    help="torch / ONNX Runtime threads of the monitor (default: torch's choice)")
+    add_view_args(p)
     p.set_defaults(handler=run)
 
 
@@ -123,11 +125,15 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(str(exc)) from None
     speed = sim_speed_from_args(args)
-    with build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
+    with open_view(args) as view, build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
         hooks, reflex = rig_hooks(built, args.yes), None
         if args.monitor:
             reflex = _slip_reflex(args, built.devices.clock)      # a bad model fails here, before any motion
             hooks = combine(hooks, reflex)
+        if view is not None:                                       # the live view: frames, and p(slip)
+            if reflex is not None:
+                view.watch_monitor(reflex.worker)
+            hooks = combine(hooks, view)
         upsert_object(data_dir, info)
         built.devices.arm.enable()
         bar = ProgressBar(f"collect {info.name}", len(planned), quiet=args.quiet)

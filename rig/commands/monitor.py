@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 
 from rig.commands.common import add_rig_args, load_cfg_from_args, resolve_object_spec, sim_speed_from_args
+from rig.commands.view_args import add_view_args, open_view
 from rig.errors import UserError
 
 
@@ -21,6 +22,7 @@ def register(sub) -> None:
     p.add_argument("--threshold", type=float, default=None, help="p(slip) threshold (default: the run's, or 0.5)")
     p.add_argument("--confirm", type=int, default=1, help="consecutive frames above the threshold for a decision")
     p.add_argument("--backbone-weights", default=None, help="override the backbone weights file the run names")
+    add_view_args(p)
     p.set_defaults(handler=run)
 
 
@@ -39,10 +41,13 @@ def run(args: argparse.Namespace) -> int:
         print("note: the run's backbone is randomly initialised: p(slip) reflects no ImageNet features")
     video = MonitorVideo(args.video, cfg["camera"]["fps"], monitor.threshold) if args.video else None
     spec = resolve_object_spec(args, cfg, required=False) if args.mock else None
-    with build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=sim_speed_from_args(args)) as rig:
+    with open_view(args) as view, \
+            build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=sim_speed_from_args(args)) as rig:
         worker = MonitorWorker(monitor, clock=rig.devices.clock, on_failure="continue")
+        if view is not None:
+            view.watch_monitor(worker)
         try:
-            summary = run_live(rig.devices, cfg, worker, args.seconds, video=video)
+            summary = run_live(rig.devices, cfg, worker, args.seconds, video=video, hooks=view)
         finally:
             worker.stop()
     lat = summary.get("latency_ms_p95")

@@ -96,10 +96,11 @@ class TerminalView:
 
 
 def run_live(devices, cfg: dict, worker: MonitorWorker, seconds: float | None, *, video=None, out=None,
-             refresh_s: float = 0.25, window_s: float = 5.0, stop_when=None) -> dict:
+             refresh_s: float = 0.25, window_s: float = 5.0, stop_when=None, hooks=None) -> dict:
     """Stream the rig through a Recorder into the monitor for `seconds` of rig time (None: until Ctrl-C),
-    redrawing the view; with `video` (a MonitorVideo) write every recorded frame with the latest decision.
-    Returns the monitor's summary (the same dict `rig collect` puts in meta)."""
+    redrawing the view; with `video` (a MonitorVideo) write every recorded frame with the latest decision;
+    `hooks` (e.g. the Foxglove view) see the run as one trial, "live". Returns the monitor's summary (the
+    same dict `rig collect` puts in meta)."""
     from protocols.hooks import TrialContext
     from protocols.recorder import Recorder
     from rig.monitor.reflex import SlipReflex, tactile_from_live
@@ -121,6 +122,8 @@ def run_live(devices, cfg: dict, worker: MonitorWorker, seconds: float | None, *
         except Exception:
             video.baseline = None
     reflex.on_trial_start(ctx)
+    if hooks is not None:
+        hooks.on_trial_start(ctx)
     clock = devices.clock
     desc = worker.monitor.description if worker.monitor is not None else "(no model)"
     threshold = worker.monitor.threshold if worker.monitor is not None else 0.5
@@ -146,6 +149,8 @@ def run_live(devices, cfg: dict, worker: MonitorWorker, seconds: float | None, *
             clock.sleep(0.02)
     finally:
         rec.stop()
+        if hooks is not None:
+            hooks.on_trial_end(ctx)
         summary = reflex.on_trial_end(ctx)["monitor"]
         if video is not None:
             video.close()
