@@ -396,6 +396,8 @@ class XArmDriver:
         # an api passed in is the in-process simulator, called directly (connect() still bounded).
         self._owns_sdk = api is None
         self._serial = ""
+        self._type_code = ""
+        self._dropped = False                 # True after an unconfirmed stop, until reconnect()
         self._stopped_by_us = False
         self._motion_deadline: float | None = None
         self._motion_started_t: float | None = None
@@ -451,7 +453,7 @@ class XArmDriver:
 
     @property
     def connected(self) -> bool:
-        return self._api is not None and bool(self._api.connected)
+        return self._api is not None and not self._dropped and bool(self._api.connected)
 
     def _build_api(self) -> Any:
         XArmAPI, _ = load_sdk()
@@ -499,6 +501,7 @@ class XArmDriver:
                 api.set_timeout(self.command_timeout_s)
             self._stopped_by_us = False
             self._serial = ""
+            self._type_code = str(getattr(api, "sn", "") or "")     # the version string's field, before the read
             with contextlib.suppress(ArmError), _quiet_stdout(), self._bounded(self.command_timeout_s, fresh=True):
                 code, sn = _split(self._sdk("get_robot_sn", api.get_robot_sn))
                 if code == 0 and sn:
@@ -506,10 +509,14 @@ class XArmDriver:
             log.info("connected to xArm at %s (%s, serial %s)", self.ip, getattr(api, "version", "?"),
                      self._serial or "unread")
 
-    def _drop_sdk_connection(self) -> None:
-        """Disconnect the SDK (bounded), ending its threads and any SDK loop an abandoned call still runs."""
+    def _drop_sdk_connection(self, wait: bool = True) -> None:
+        """Disconnect the SDK (waiting at most 1 s, or not at all), ending its threads and any SDK loop that an
+        abandoned call still runs."""
         api = self._api
         if api is None:
+            return
+        if not wait:
+            self._calls.submit(api.disconnect)
             return
         with contextlib.suppress(ArmError), self._bounded(1.0, fresh=True):
             self._sdk("disconnect", api.disconnect)
@@ -519,6 +526,7 @@ class XArmDriver:
         The controller keeps its state: call enable() afterwards if it reported an error."""
         with self._lock:
             self._drop_sdk_connection()
+            self._dropped = False
             self.connect()
 
     def close(self) -> None:
@@ -527,7 +535,7 @@ class XArmDriver:
             api = self._api
             if api is None:
                 return
-            if api.connected:
+            if api.connected and not self._dropped:
                 with contextlib.suppress(ArmError), self._bounded(self.command_timeout_s, fresh=True):
                     if self._sdk("get_state", api.get_state) != (0, 4):
                         self._sdk("set_state(4)", api.set_state, 4)
@@ -538,6 +546,9 @@ class XArmDriver:
     def _require_api(self) -> Any:
         if self._api is None:
             raise ArmNotConnected(f"xArm at {self.ip} is not connected: call connect() first", code=-1)
+        if self._dropped:
+            raise ArmNotConnected(f"xArm at {self.ip}: the connection was dropped after a stop that could not be "
+                                  f"confirmed; make the arm safe, then reconnect() and enable()", code=-1)
         return self._api
 
     def _fresh_errors(self) -> tuple[int, int]:
@@ -826,7 +837,10 @@ class XArmDriver:
         """Stop all arm motion at once: set_state(4), confirmed by reading state 4 back, within
         command_timeout_s. When the stop cannot be confirmed: ArmStopUnconfirmed (the arm may still be moving)
         and the SDK connection is dropped. The arm holds where it is; the next motion re-arms it."""
-        api = self._require_api()      # deliberately no lock: this must interrupt a waiting move
+        if self._api is None or self._dropped:
+            raise ArmStopUnconfirmed(f"xArm stop could NOT be sent: no connection to {self.ip} - the arm may still "
+                                     f"be moving: use the emergency stop", code=-1)
+        api = self._api                # deliberately no lock: this must interrupt a waiting move
         self._stopped_by_us = True
         self._motion_deadline = None
         why = ""
@@ -845,7 +859,8 @@ class XArmDriver:
             except ArmError as exc:
                 why = str(exc)
         log.error("xArm stop not confirmed: %s", why)
-        self._drop_sdk_connection()
+        self._dropped = True
+        self._drop_sdk_connection(wait=False)
         raise ArmStopUnconfirmed(f"xArm stop could NOT be confirmed ({why}): the arm may still be moving - use the "
                                  f"emergency stop; the connection was dropped, reconnect() and enable() once the "
                                  f"arm is safe", code=3)
@@ -960,7 +975,7 @@ class XArmDriver:
             isinstance(n, int) and n >= 0 for n in numbers) else version
         axis = getattr(api, "axis", 7) if api is not None else 7
         extra: dict[str, Any] = {"controller_version": version, "report_type": self.report_type,
-                                 "type_code": str(getattr(api, "sn", "") or "") if api is not None else "",
+                                 "type_code": self._type_code,
                                  "gripper_table": {"pos": list(self.table.pos_points),
                                                    "mm": list(self.table.mm_points)},
                                  "max_opening_mm": self.max_opening_mm, "connected": self.connected}

@@ -33,6 +33,7 @@ import io
 import ipaddress
 import logging
 import math
+import random
 import socket
 import struct
 import threading
@@ -392,3 +393,17 @@ class XArmController:
             body += struct.pack("<2f", 0.0, 0.0) + bytes(16)
         packet = struct.pack(">I", size) + body
         return packet.ljust(size, b"\0")[:size]
+
+
+def start_controller(world, clock, attempts: int = 20) -> XArmController:
+    """A controller on a free loopback address 127.0.2.x (port 502 is fixed by the SDK, so side-by-side
+    controllers differ by address; the tests' own addresses are 127.0.0.x)."""
+    rng = random.Random()
+    last: OSError | None = None
+    for _ in range(attempts):
+        ctl = XArmController(world, clock, f"127.0.2.{rng.randint(1, 254)}")
+        try:
+            return ctl.start()
+        except OSError as exc:          # that address is taken (another rig runs there): try another
+            last = exc
+    raise OSError(f"no free loopback address for a simulated xArm controller on port 502: {last}")

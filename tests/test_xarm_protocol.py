@@ -1,0 +1,233 @@
+"""The installed, unmodified xArm SDK (its report thread, its wait-for-sync, its reply timeouts) under our driver,
+over TCP to the simulated controller of mock.xarm_controller, in every fault mode: each ends within its stated
+bound (README "Arm driver time bounds") with a typed ArmError and the arm commanded to stop, or a raised
+ArmStopUnconfirmed. command_timeout_s is 0.3 s here; the measured time of each case is printed (-s)."""
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+
+import pytest
+
+from drivers.errors import ArmCommTimeout, ArmError, ArmStopUnconfirmed, ArmTimeout, DeviceError, NoDevice
+from drivers.xarm import ArmCollision, ArmJointLimit, GripperCommError, GripperError, XArmDriver
+from mock.catalog import load_catalog
+from mock.simclock import SimClock
+from mock.world import World
+from mock.xarm_controller import COMMAND_PORT, XArmController
+
+CATALOG = load_catalog()
+T = 0.3                       # command_timeout_s of these tests
+SLACK = 0.25                  # thread hand-offs and a loaded CI machine
+_HOSTS = (f"127.0.0.{i}" for i in itertools.count(20))
+
+
+class Bench:
+    """A simulated world at real time, a controller on its own loopback address, our driver over the SDK."""
+
+    def __init__(self, start_controller: bool = True):
+        self.clock = SimClock(speed=1.0)
+        self.world = World(CATALOG["can"], self.clock)
+        self.world.start()
+        self.clock.start()
+        self.world.place_object()
+        self.host = next(_HOSTS)
+        self.ctl = XArmController(self.world, self.clock, self.host)
+        if start_controller:
+            self.ctl.start()
+        self.arm = XArmDriver(self.host, command_timeout_s=T, connect_timeout_s=1.0, motion_margin_s=0.5,
+                              clock=self.clock)
+
+    def arm_stopped(self) -> bool:
+        """The controller's own view: not moving, and in state 4 (stopped) or with an error."""
+        return not self.world.snapshot().arm_moving and self.ctl.model._state_now() == 4
+
+    def close(self):
+        self.arm.close()
+        self.ctl.stop()
+        self.clock.stop()
+
+
+@pytest.fixture
+def bench():
+    b = Bench()
+    b.arm.connect()
+    b.arm.enable()
+    b.clock.sleep(0.25)               # one rich report: the SDK has synced
+    yield b
+    b.close()
+
+
+def timed(fn, *args, **kwargs):
+    t0 = time.monotonic()
+    try:
+        fn(*args, **kwargs)
+    except DeviceError as exc:
+        return exc, time.monotonic() - t0
+    return None, time.monotonic() - t0
+
+
+def report(case: str, elapsed: float, bound: float) -> None:
+    print(f"\n[bound] {case}: {elapsed:.3f} s (bound {bound:.2f} s)")
+    assert elapsed < bound + SLACK, f"{case} took {elapsed:.2f} s, bound {bound:.2f} s"
+
+
+def sdk_threads() -> set[int]:
+    return {t.ident for t in threading.enumerate() if t.name.startswith("Thread-") or t.name.startswith("xarm-")}
+
+
+# --------------------------------------------------------------------------------------------- the happy path
+
+def test_the_real_sdk_connects_moves_grips_and_reports_the_real_serial(bench):
+    info = bench.arm.describe()
+    assert info.serial == XArmController.SERIAL
+    assert info.extra["type_code"] == XArmController.TYPE_CODE != info.serial       # what the SDK's `sn` says
+    assert (info.firmware, info.sdk, info.extra["gripper_firmware"]) == ("v2.5.0", "xarm-python-sdk 1.18.4",
+                                                                          "3.4.3")
+    z0 = bench.arm.pose()[2]
+    t0 = bench.clock.now()
+    bench.arm.move_z(-30, 60, 600)
+    assert bench.arm.pose()[2] == pytest.approx(z0 - 30, abs=1e-3)
+    assert bench.clock.now() - t0 >= 30 / 60                                         # the plant's trapezoid
+    bench.arm.set_gripper_mm(40.0)
+    bench.clock.sleep(0.2)
+    assert bench.arm.gripper_mm() == pytest.approx(40.0, abs=0.15)
+    state = bench.arm.read_state()
+    assert (state.state, state.error_code) == (2, 0)
+    assert 21 in bench.ctl.requests and not bench.ctl.unknown_registers
+
+
+# ------------------------------------------------------------------------------------------ no reply at all
+
+def test_a_silent_controller_fails_connect_within_its_bound_and_leaves_no_thread():
+    b = Bench()
+    try:
+        b.ctl.silence()
+        before = sdk_threads()
+        exc, elapsed = timed(b.arm.connect)
+        assert isinstance(exc, NoDevice) and "unreachable" in str(exc) and "docs/HARDWARE.md" in str(exc)
+        report("connect, controller silent", elapsed, 1.0)
+        time.sleep(0.1)
+        assert sdk_threads() <= before
+    finally:
+        b.close()
+
+
+def test_nothing_listening_fails_connect_at_once():
+    b = Bench(start_controller=False)
+    try:
+        exc, elapsed = timed(b.arm.connect)
+        assert isinstance(exc, NoDevice) and f"xArm at {b.host} unreachable" in str(exc)
+        report("connect, nothing listening", elapsed, 1.0)
+    finally:
+        b.close()
+
+
+# --------------------------------------------------------------------------------- no reply from one moment
+
+def test_no_reply_from_before_a_call(bench):
+    bench.ctl.silence()
+    exc, elapsed = timed(bench.arm.pose)
+    assert isinstance(exc, ArmCommTimeout) and "no reply" in str(exc)
+    report("pose(), silent controller (no second read after the timeout)", elapsed, T)
+    exc, elapsed = timed(bench.arm.gripper_mm)
+    assert isinstance(exc, ArmCommTimeout)
+    report("gripper_mm(), silent controller", elapsed, T)
+    exc, elapsed = timed(bench.arm.move_z, -20, 50, 500)
+    assert isinstance(exc, ArmStopUnconfirmed) and "may still be moving" in str(exc) and "emergency stop" in str(exc)
+    report("move_z, silent before the call (+ the unconfirmed stop)", elapsed, 2 * T)
+    assert not bench.arm.connected                     # dropped: no abandoned SDK call can move the arm later
+
+
+def test_stop_that_nothing_receives_raises(bench):
+    bench.ctl.silence()
+    exc, elapsed = timed(bench.arm.stop)
+    assert isinstance(exc, ArmStopUnconfirmed) and "could NOT be confirmed" in str(exc)
+    report("stop(), silent controller", elapsed, T)
+
+
+@pytest.mark.parametrize("reports", [True, False], ids=["both-silent", "commands-silent-reports-flow"])
+def test_no_reply_mid_motion(bench, reports):
+    bench.ctl.after(0.4, lambda: bench.ctl.silence(commands=True, reports=reports))
+    exc, elapsed = timed(bench.arm.move_z, -100, 50, 500)            # 2.1 s; bound 3.1 s + the stop
+    assert isinstance(exc, ArmStopUnconfirmed) and "may still be moving" in str(exc)
+    report(f"move_z, controller silent mid-motion ({'reports too' if reports else 'reports flow'})",
+           elapsed, 0.4 + 2 * T)
+
+
+def test_report_stream_silent_before_the_sdk_synced_cannot_hang_a_move():
+    """The SDK's set_position waits for a controller report showing the arm ready, without a deadline."""
+    b = Bench()
+    try:
+        b.arm.connect()
+        b.ctl.silence(commands=False, reports=True)    # the last report showed motors off: never synced
+        b.clock.sleep(0.25)
+        b.arm.enable()
+        exc, elapsed = timed(b.arm.move_z, -20, 50, 500)
+        assert isinstance(exc, ArmTimeout) and "not accepted" in str(exc) and "stopped" in str(exc)
+        report("move_z, report stream silent (SDK wait-for-sync)", elapsed, 2 * T)
+        assert b.arm_stopped() and 21 not in b.ctl.requests          # no motion ever reached the controller
+        exc, elapsed = timed(b.arm.move_z, -20, 50, 500, wait=False)
+        assert isinstance(exc, ArmTimeout)
+        report("move_z(wait=False), report stream silent", elapsed, 2 * T)
+        b.ctl.silence(commands=False, reports=False)                 # reports back: the arm works again
+        b.clock.sleep(0.3)
+        z0 = b.arm.pose()[2]
+        b.arm.move_z(-10, 50, 500)
+        assert b.arm.pose()[2] == pytest.approx(z0 - 10, abs=1e-3)
+    finally:
+        b.close()
+
+
+# ---------------------------------------------------------------------------------- codes during a motion
+
+@pytest.mark.parametrize("code,kind", [(31, ArmCollision), (23, ArmJointLimit), (19, GripperCommError)],
+                         ids=["C31-collision", "C23-joint-limit", "C19-gripper-link"])
+def test_controller_error_mid_motion(bench, code, kind):
+    bench.ctl.inject_error(code, after_s=0.4)
+    exc, elapsed = timed(bench.arm.move_z, -100, 50, 500)
+    assert isinstance(exc, kind) and exc.controller_error == code and f"C{code}" in str(exc)
+    report(f"move_z, controller error C{code} mid-motion", elapsed, 0.4 + 0.2 + T)
+    assert bench.arm_stopped()
+    bench.arm.enable()                                   # cleared: moves again
+    bench.clock.sleep(0.25)
+    bench.arm.move_z(10, 50, 500)
+
+
+def test_gripper_fault_mid_grip(bench):
+    bench.ctl.after(0.3, lambda: bench.ctl.inject_gripper_error(23))
+    exc, elapsed = timed(bench.arm.set_gripper_mm, 0.0, speed=200)   # 4 mm/s: 20 s to close
+    assert isinstance(exc, GripperError) and "G23" in str(exc)
+    report("set_gripper_mm, gripper fault G23 mid-grip", elapsed, 0.3 + T)
+
+
+def test_a_warning_mid_motion_does_not_stop_the_motion(bench):
+    bench.ctl.after(0.2, lambda: bench.ctl.inject_warning(11))
+    z0 = bench.arm.pose()[2]
+    bench.arm.move_z(-40, 50, 500)
+    assert bench.arm.pose()[2] == pytest.approx(z0 - 40, abs=1e-3)
+    assert bench.arm.read_state().warn_code == 11
+
+
+# ------------------------------------------------------------------------------------------- slow replies
+
+def test_slow_replies_within_the_bound_work_and_slower_ones_fail_in_time(bench):
+    bench.ctl.slow_replies(0.05)
+    z0 = bench.arm.pose()[2]
+    bench.arm.move_z(-10, 50, 500)
+    assert bench.arm.pose()[2] == pytest.approx(z0 - 10, abs=1e-3)
+    bench.ctl.slow_replies(0.6)
+    exc, elapsed = timed(bench.arm.pose)
+    assert isinstance(exc, ArmCommTimeout)
+    report("pose(), replies 0.6 s late", elapsed, T)
+    exc, elapsed = timed(bench.arm.stop)
+    assert isinstance(exc, ArmStopUnconfirmed)
+    report("stop(), replies 0.6 s late", elapsed, T)
+
+
+def test_the_controller_serves_loopback_only():
+    clock = SimClock(speed=1.0)
+    with pytest.raises(ValueError, match="loopback"):
+        XArmController(World(CATALOG["can"], clock), clock, "192.168.1.208")
+    assert COMMAND_PORT == 502
