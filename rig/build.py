@@ -126,7 +126,6 @@ def _build_hardware(cfg: dict, start_streams: bool) -> BuiltRig:
 def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: bool) -> BuiltRig:
     import can
 
-    from drivers.xarm import XArmDriver
     from drivers.xela import XelaSensors
     from mock.catalog import load_catalog
     from mock.rig import SimRig
@@ -153,7 +152,7 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
         sim.start()
         stack.callback(sim.stop)
         clock = sim.clock
-        arm = XArmDriver(api=sim.arm_api, clock=clock, **{**_arm_kwargs(cfg), "ip": "127.0.0.1"})
+        arm = _sim_arm(cfg, sim, stack)
         arm.connect()
         stack.callback(arm.close)
         camera = sim.camera.camera          # our RealSense driver over the software device (or the direct one)
@@ -191,6 +190,23 @@ def _sim_xela_server_source(cfg: dict, sim, rx, stack: ExitStack):
     sim.xela.attach_reader(server.reader, name="xela-server-can")
     return XelaServerSensors(server.url, t["server_sensors"], rate_hz=t["rate_hz"], clock=sim.clock,
                              stale_ms=t["stale_ms"])
+
+
+def _sim_arm(cfg: dict, sim, stack: ExitStack):
+    """[sim] arm = "inprocess": our driver over the simulated XArmAPI object (fast); "protocol": the installed
+    xArm SDK over TCP to a simulated controller on a loopback address (mock.xarm_controller), so the SDK's own
+    threads, waits and codes run."""
+    from drivers.xarm import XArmDriver
+
+    mode = cfg["sim"].get("arm", "inprocess")
+    if mode == "inprocess":
+        return XArmDriver(api=sim.arm_api, clock=sim.clock, **{**_arm_kwargs(cfg), "ip": "127.0.0.1"})
+    if mode != "protocol":
+        raise UserError(f'[sim] arm = "{mode}": give "inprocess" or "protocol"')
+    from mock.xarm_controller import start_controller
+    controller = start_controller(sim.world, sim.clock)
+    stack.callback(controller.stop)
+    return XArmDriver(clock=sim.clock, **{**_arm_kwargs(cfg), "ip": controller.host})
 
 
 def _fill_sim_mount_calibration(cfg: dict) -> None:

@@ -1,5 +1,5 @@
-"""`rig devices [--mock]`: one line per device (model, serial or address, firmware, mode, measured rate) and a
-clear verdict for anything missing or misconfigured."""
+"""`rig devices [--mock]`: one line per device (model, serial, address, firmware, mode, SDK, measured rate) and a
+clear verdict for anything missing or misconfigured, pointing to the bring-up page (docs/HARDWARE.md)."""
 from __future__ import annotations
 
 import argparse
@@ -8,6 +8,8 @@ import sys
 from drivers.errors import DeviceError
 from rig.commands.common import add_rig_args, load_cfg_from_args, resolve_object_spec, sim_speed_from_args
 from rig.rates import measure_rates
+
+HARDWARE_DOC = "docs/HARDWARE.md"
 
 
 def register(sub) -> None:
@@ -27,6 +29,8 @@ def _line(info, rate=None) -> str:
         parts.append(f"fw {info.firmware}")
     if info.mode:
         parts.append(info.mode)
+    if info.sdk:
+        parts.append(info.sdk)
     if rate is not None:
         parts.append(f"measured {rate.rate_hz:.2f} Hz ({rate.error_pct:+.2f} % of {rate.nominal_hz:g}, "
                      f"{rate.samples} samples, {rate.dropped} dropped)")
@@ -107,6 +111,7 @@ def _run_hardware(cfg: dict, args) -> int:
     except DeviceError as exc:
         problems += 1
         print(f"tactile   MISSING: {exc}")
-    print("verdict: all devices present" if not problems else f"verdict: {problems} device(s) missing",
+    print("verdict: all devices present" if not problems else
+          f"verdict: {problems} device(s) missing: see {HARDWARE_DOC} for bring-up and what each verdict means",
           file=sys.stdout)
     return 1 if problems else 0
