@@ -131,7 +131,9 @@ def _learn_handler(args) -> int:
 
 
 def _all_handler(args) -> int:
-    """acquisition -> two more small simulated objects -> a dataset split by object -> learning -> monitor."""
+    """acquisition -> two more small simulated objects -> a dataset split by object -> learning -> exports of 24
+    of those trials -> monitor."""
+    from rig.bench_export import export_handler
     from rig.bench_monitor import run_bench
     from rig.cli import main as rig_main
     from rig.datasets import build_dataset
@@ -145,6 +147,7 @@ def _all_handler(args) -> int:
     ds = scratch / "dataset"
     build_dataset(data, ds, test_objects=["can"], val_objects=["toy_cube"])
     _learn_handler(argparse.Namespace(dataset=ds, backbone="resnet18", backbone_weights="random", no_doc=args.no_doc))
+    export_handler(argparse.Namespace(data=str(data), trials=24, object="can", no_doc=args.no_doc))
     run_bench(seconds=args.seconds, doc=None if args.no_doc else DOC_PATH)
     return 0
 
