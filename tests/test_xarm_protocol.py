@@ -231,3 +231,40 @@ def test_the_controller_serves_loopback_only():
     with pytest.raises(ValueError, match="loopback"):
         XArmController(World(CATALOG["can"], clock), clock, "192.168.1.208")
     assert COMMAND_PORT == 502
+
+
+# ------------------------------------------------------------------------------- the application through it
+
+def _protocol_config(tmp_path):
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text('[sim]\narm = "protocol"\n')
+    return cfg
+
+
+def test_rig_devices_mock_through_the_protocol_path_shows_the_real_serial(tmp_path, capsys):
+    from rig.cli import main
+    assert main(["devices", "--mock", "--config", str(_protocol_config(tmp_path)), "--sim-speed", "max",
+                 "--seconds", "1"]) in (0, 1)             # the rates verdict is test_devices_cli's business
+    arm_line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith("arm"))
+    assert f"serial {XArmController.SERIAL}" in arm_line and "at 127.0.2." in arm_line
+    assert "fw v2.5.0" in arm_line and "xarm-python-sdk 1.18.4" in arm_line
+
+
+def test_rig_collect_mock_runs_end_to_end_through_the_protocol_controller(tmp_path):
+    from protocols.trial_files import list_trials
+    from rig.cli import main
+    name = "can"
+    spec = CATALOG[name]
+    critical = spec.critical_opening_mm()
+    data = tmp_path / "d"
+    data.mkdir()
+    (data / "objects.toml").write_text(
+        f'[{name}]\ncategory = "{spec.category}"\nwidth_mm = {spec.width_mm}\nmass_g = {spec.mass_g}\n'
+        f'critical_width_mm = {critical}\nnotes = ""\n[{name}.calibration]\nmethod = "test"\n'
+        f'bracket = [{critical - 0.1}, {critical + 0.1}]\nattempts = 1\ntolerance = 0.5\nconverged = true\n')
+    assert main(["collect", "--mock", "--config", str(_protocol_config(tmp_path)), "--sim-speed", "max",
+                 "--quiet", "--object", name, "--data", str(data), "--trials", "2"]) == 0
+    trials = [t for t in list_trials(data) if not t.flagged]
+    assert len(trials) == 2
+    arm = next(d for d in trials[0].meta["devices"] if d["kind"] == "arm")
+    assert arm["serial"] == XArmController.SERIAL and arm["address"].startswith("127.0.2.")
