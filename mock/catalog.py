@@ -91,11 +91,19 @@ def parse_object(name: str, table: dict) -> ObjectSpec:
 def load_catalog(path: str | Path | None = None) -> dict[str, ObjectSpec]:
     path = Path(path) if path is not None else DEFAULT_CATALOG
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise CatalogError(f"object catalog {path} not found (pass --objects FILE)") from None
+    except IsADirectoryError:
+        raise CatalogError(f"object catalog {path} is a folder (pass --objects FILE)") from None
+    except UnicodeDecodeError as exc:
+        raise CatalogError(f"object catalog {path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
+                           f"{exc.start}); save it as UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise CatalogError(f"object catalog {path} is not valid TOML: {exc}") from None
     if not raw:
         raise CatalogError(f"object catalog {path} holds no objects")
-    return {name: parse_object(name, table) for name, table in raw.items()}
+    try:
+        return {name: parse_object(name, table) for name, table in raw.items()}
+    except CatalogError as exc:
+        raise CatalogError(f"object catalog {path}: {exc}") from None

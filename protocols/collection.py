@@ -15,6 +15,8 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
@@ -25,7 +27,7 @@ from protocols.grasp_lift import run_grasp_lift
 from protocols.hooks import Hooks, NullHooks, Progress, ProtocolError
 from protocols.registry import ObjectInfo
 from protocols.sync_report import session_report
-from protocols.trial_files import atomic_write_json, read_trial, trial_name
+from protocols.trial_files import PARTIAL_SUFFIX, atomic_write_json, read_trial, trial_name
 from protocols.widths import check_range, label_for, schedule, split_counts
 
 MANIFEST = "session.json"
@@ -113,29 +115,93 @@ class Session:
         return new
 
 
+def read_manifest(path: Path) -> dict:
+    """session.json, checked: a JSON object whose plan is a non-empty list of {trial, width_mm, label,
+    requeue_of} entries. Anything else is a ProtocolError naming the file and the key (a damaged manifest is
+    never resumed on guesses: the plan decides which widths are still to record)."""
+    fix = "restore it from a backup, or collect into another --data folder"
+    try:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ProtocolError(f"{path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
+                            f"{fix}") from None
+    except json.JSONDecodeError as exc:
+        raise ProtocolError(f"{path} is not valid JSON ({exc}); it cannot be resumed: {fix}") from None
+    if not isinstance(data, dict):
+        raise ProtocolError(f"{path}: expected a JSON object with 'object' and 'plan', got "
+                            f"{type(data).__name__}; {fix}")
+    for key in ("object", "plan"):
+        if key not in data:
+            raise ProtocolError(f"{path}: missing key '{key}'; {fix}")
+    if not isinstance(data["object"], str):
+        raise ProtocolError(f"{path}: object = {data['object']!r}: expected the object's name; {fix}")
+    plan = data["plan"]
+    if not isinstance(plan, list):
+        raise ProtocolError(f"{path}: plan = {plan!r}: expected a list of trials; {fix}")
+    if not plan:
+        on_disk = [p for p in path.parent.glob("trial_*") if p.is_dir()]
+        beside = f" but {len(on_disk)} trial folder(s) lie beside it" if on_disk else ""
+        raise ProtocolError(f"{path}: plan is empty{beside}; {fix}")
+    names = set()
+    for i, e in enumerate(plan):
+        at = f"{path}: plan[{i}]"
+        if not isinstance(e, dict):
+            raise ProtocolError(f"{at} = {e!r}: expected {{trial, width_mm, label}}; {fix}")
+        trial, width, label = e.get("trial"), e.get("width_mm"), e.get("label")
+        if not (isinstance(trial, str) and trial.startswith("trial_") and trial[6:].isdigit()):
+            raise ProtocolError(f"{at}.trial = {trial!r}: expected a name like trial_000; {fix}")
+        if trial in names:
+            raise ProtocolError(f"{at}.trial = {trial!r} appears twice; {fix}")
+        names.add(trial)
+        if isinstance(width, bool) or not isinstance(width, (int, float)) or not width > 0:
+            raise ProtocolError(f"{at}.width_mm = {width!r}: expected an opening in mm (> 0); {fix}")
+        if label not in (0, 1) or isinstance(label, bool):
+            raise ProtocolError(f"{at}.label = {label!r}: expected 0 (slip) or 1 (stable); {fix}")
+    for i, e in enumerate(plan):
+        if e.get("requeue_of") is not None and e["requeue_of"] not in names:
+            raise ProtocolError(f"{path}: plan[{i}].requeue_of = {e['requeue_of']!r} names no planned trial; {fix}")
+    crit = data.get("critical_width_mm")
+    if crit is not None and (isinstance(crit, bool) or not isinstance(crit, (int, float))):
+        raise ProtocolError(f"{path}: critical_width_mm = {crit!r}: expected a width in mm; {fix}")
+    return data
+
+
+def check_resumable(path: Path, data: dict, object_info: ObjectInfo, widths: list[float], explicit_widths: bool,
+                    explicit_trials: bool) -> None:
+    """Refuse to resume the session `data` (read from `path` by read_manifest) for another object, with other
+    --widths, another number of --trials or another critical width than it started with, or with a completed
+    trial whose meta.json is damaged. Read only: rig collect also calls it before opening any device."""
+    obj_dir = path.parent
+    if data.get("object") != object_info.name:
+        raise ProtocolError(f"{path} belongs to object {data.get('object')!r}, not {object_info.name!r}")
+    planned = sorted(e["width_mm"] for e in data["plan"] if not e.get("requeue_of"))
+    if explicit_widths and planned != sorted(round(w, 4) for w in widths):
+        raise ProtocolError(f"--widths differ from the interrupted collection in {path}; resume without "
+                            f"--widths, or collect into another --data folder")
+    if explicit_trials and not explicit_widths and len(planned) != len(widths):
+        raise ProtocolError(f"{path} plans {len(planned)} trials, not the {len(widths)} of --trials: a "
+                            f"collection's plan is fixed when it starts; resume without --trials, or collect "
+                            f"more into another --data folder")
+    recorded = data.get("critical_width_mm")
+    if recorded is None or abs(float(recorded) - float(object_info.critical_width_mm)) > 1e-3:
+        raise ProtocolError(f"the critical width of '{object_info.name}' changed since the collection in "
+                            f"{obj_dir} started ({data.get('critical_width_mm')} -> "
+                            f"{object_info.critical_width_mm} mm); collect into another --data folder")
+    for e in data["plan"]:              # a completed trial whose meta.json is damaged: TrialFormatError naming it
+        if (obj_dir / e["trial"] / "meta.json").exists():
+            read_trial(obj_dir / e["trial"])
+
+
 def open_session(obj_dir: Path, object_info: ObjectInfo, widths: list[float], source: str, seed: int,
-                 resume: bool, explicit_widths: bool) -> Session:
+                 resume: bool, explicit_widths: bool, explicit_trials: bool = False) -> Session:
     path = obj_dir / MANIFEST
     existing_trials = sorted(p.name for p in obj_dir.glob("trial_*")) if obj_dir.is_dir() else []
     if path.exists():
         if not resume:
             raise ProtocolError(f"{obj_dir} already holds a collection ({MANIFEST}); pass --resume to continue it, "
                                 f"or collect into another --data folder")
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ProtocolError(f"{path} is not valid JSON ({exc}); it cannot be resumed") from None
-        if data.get("object") != object_info.name:
-            raise ProtocolError(f"{path} belongs to object {data.get('object')!r}, not {object_info.name!r}")
-        planned = sorted(e["width_mm"] for e in data["plan"] if not e.get("requeue_of"))
-        if explicit_widths and planned != sorted(round(w, 4) for w in widths):
-            raise ProtocolError(f"--widths differ from the interrupted collection in {path}; resume without "
-                                f"--widths, or collect into another --data folder")
-        recorded = data.get("critical_width_mm")
-        if recorded is None or abs(float(recorded) - float(object_info.critical_width_mm)) > 1e-3:
-            raise ProtocolError(f"the critical width of '{object_info.name}' changed since the collection in "
-                                f"{obj_dir} started ({data.get('critical_width_mm')} -> "
-                                f"{object_info.critical_width_mm} mm); collect into another --data folder")
+        data = read_manifest(path)
+        check_resumable(path, data, object_info, widths, explicit_widths, explicit_trials)
         return Session(obj_dir, data)
     if existing_trials:
         raise ProtocolError(f"{obj_dir} holds trials but no {MANIFEST}; move them away or collect into another "
@@ -151,6 +217,21 @@ def open_session(obj_dir: Path, object_info: ObjectInfo, widths: list[float], so
     s = Session(obj_dir, data)
     s.save()
     return s
+
+
+def _demote_metaless(trial_dir: Path) -> str | None:
+    """A trial folder without meta.json is not a trial (meta.json is written last, before the rename): it is
+    an interrupted one, so it becomes `<name>.partial` (marked INCOMPLETE) and the trial is redone. Called
+    with the object's lock held. Returns a note for the user, or None when there was nothing to do."""
+    if not trial_dir.is_dir() or (trial_dir / "meta.json").exists():
+        return None
+    partial = trial_dir.with_name(trial_dir.name + PARTIAL_SUFFIX)
+    if partial.exists():                # an unfinished attempt of the same trial already waits to be replaced
+        shutil.rmtree(trial_dir)
+    else:
+        os.rename(trial_dir, partial)
+        (partial / "INCOMPLETE").write_text("meta.json was missing: treated as an interrupted trial\n")
+    return f"{trial_dir.name} had no meta.json: treated as interrupted and recorded again"
 
 
 def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: ObjectInfo, hooks: Hooks | None = None,
@@ -169,7 +250,8 @@ def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: Object
     seed = int(cfg["sim"]["seed"] if seed is None else seed)
     planned, source = plan_widths(cfg, object_info, trials, widths)
     obj_dir = Path(data_dir) / object_info.name
-    session = open_session(obj_dir, object_info, planned, source, seed, resume, explicit_widths=bool(widths))
+    session = open_session(obj_dir, object_info, planned, source, seed, resume, explicit_widths=bool(widths),
+                           explicit_trials=trials is not None)
     max_requeues = int(cfg["recording"]["max_requeues"])
     crit = float(object_info.critical_width_mm)
 
@@ -183,6 +265,9 @@ def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: Object
                 session.save()
             i += 1
             continue
+        demoted = _demote_metaless(obj_dir / entry["trial"])
+        if demoted and progress:
+            progress(Progress("note", "collect", i, len(session.plan), trial=entry["trial"], message=demoted))
         total = len(session.plan)
         if progress:
             progress(Progress("trial_start", "collect", i, total, trial=entry["trial"], width_mm=entry["width_mm"]))

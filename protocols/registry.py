@@ -61,18 +61,41 @@ class ObjectInfo:
 
     @classmethod
     def from_table(cls, name: str, t: dict, where: str = REGISTRY_NAME) -> "ObjectInfo":
+        """One [NAME] table, checked key by key: a bad value is a ProtocolError naming the file and the key."""
+        fix = "fix the entry, or remove it and calibrate the object again"
         if not isinstance(t, dict):
-            raise ProtocolError(f"{where}: [{name}] must be a table")
-        try:
-            return cls(name=name, category=str(t.get("category", "")), width_mm=float(t["width_mm"]),
-                       mass_g=float(t.get("mass_g", 0.0)),
-                       critical_width_mm=None if t.get("critical_width_mm") is None else float(t["critical_width_mm"]),
-                       calibrated_at=t.get("calibrated_at"), calibration=dict(t.get("calibration", {})),
-                       notes=str(t.get("notes", "")))
-        except KeyError as exc:
-            raise ProtocolError(f"{where}: [{name}] is missing '{exc.args[0]}'") from None
-        except (TypeError, ValueError) as exc:
-            raise ProtocolError(f"{where}: [{name}] has a bad value ({exc})") from None
+            raise ProtocolError(f"{where}: [{name}] must be a table; {fix}")
+        if "width_mm" not in t:
+            raise ProtocolError(f"{where}: [{name}] is missing 'width_mm'; {fix}")
+
+        def number(key: str, value, positive: bool = True) -> float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or (positive and not value > 0) \
+                    or value != value:
+                raise ProtocolError(f"{where}: [{name}] {key} = {value!r}: expected a number"
+                                    f"{' > 0' if positive else ''}; {fix}")
+            return float(value)
+
+        width = number("width_mm", t["width_mm"])
+        mass = number("mass_g", t.get("mass_g", 0.0), positive=False)
+        crit = t.get("critical_width_mm")
+        crit = None if crit is None else number("critical_width_mm", crit)
+        cal = t.get("calibration", {})
+        if not isinstance(cal, dict):
+            raise ProtocolError(f"{where}: [{name}.calibration] must be a table; {fix}")
+        if "tolerance" in cal:
+            number("calibration.tolerance", cal["tolerance"])
+        if "bracket" in cal:
+            b = cal["bracket"]
+            if not (isinstance(b, list) and len(b) == 2):
+                raise ProtocolError(f"{where}: [{name}] calibration.bracket = {b!r}: expected [stable, slip]; {fix}")
+            for v in b:
+                number("calibration.bracket", v, positive=False)
+        for key in ("category", "notes", "calibrated_at"):
+            if t.get(key) is not None and not isinstance(t[key], str):
+                raise ProtocolError(f"{where}: [{name}] {key} = {t[key]!r}: expected a string; {fix}")
+        return cls(name=name, category=str(t.get("category", "")), width_mm=width, mass_g=mass,
+                   critical_width_mm=crit, calibrated_at=t.get("calibrated_at"), calibration=dict(cal),
+                   notes=str(t.get("notes", "")))
 
 
 def registry_path(data_dir: Path | str) -> Path:
@@ -84,7 +107,10 @@ def load_registry(data_dir: Path | str) -> dict[str, ObjectInfo]:
     if not path.exists():
         return {}
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ProtocolError(f"{path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
+                            f"save it as UTF-8 or restore it") from None
     except tomllib.TOMLDecodeError as exc:
         raise ProtocolError(f"{path} is not valid TOML ({exc}); fix or remove it") from None
     return {name: ObjectInfo.from_table(name, t, str(path)) for name, t in raw.items()}

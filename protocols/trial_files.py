@@ -23,7 +23,9 @@ always complete; a `.partial` folder is the leftover of an interrupted trial and
 """
 from __future__ import annotations
 
+import contextlib
 import csv
+import functools
 import io
 import json
 import os
@@ -70,16 +72,38 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write a small file so that readers see the old or the new content, never a torn one."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as exc:              # a full disk: leave the old file as it was and no torn .tmp beside it
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
     os.replace(tmp, path)
     fsync_dir(path.parent)
 
 
 def atomic_write_json(path: Path, obj) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n").encode())
+def _names_its_file(name: str | None = None):
+    """An OSError inside a TrialWriter method names the file it was writing (`name` in the partial folder, or
+    the method's first argument): a failed write() or fsync() carries no filename, and a full disk should say
+    which file it stopped."""
+    def wrap(method):
+        @functools.wraps(method)
+        def named(self, *args, **kwargs):
+            try:
+                return method(self, *args, **kwargs)
+            except OSError as exc:
+                if exc.filename is not None or exc.errno is None:
+                    raise
+                raise OSError(exc.errno, exc.strerror, str(self.partial_dir / (name or args[0]))) from exc
+        return named
+    return wrap
+
+
 
 
 def _json_default(o):
@@ -164,6 +188,7 @@ class TrialWriter:
         path = self.partial_dir / "frames.csv"
         with open(path, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=FRAME_COLUMNS, extrasaction="ignore")
+    @_names_its_file("frames.csv")
             w.writeheader()
             for row in rows:
                 w.writerow({k: _fmt(row.get(k, "")) for k in FRAME_COLUMNS})
@@ -173,6 +198,7 @@ class TrialWriter:
         tactile = np.asarray(tactile)
         if tactile.dtype != np.uint16 or tactile.ndim != 5 or tactile.shape[2:] != (4, 4, 3):
             raise ValueError(f"tactile must be uint16 (T, S, 4, 4, 3), got {tactile.dtype} {tactile.shape}")
+    @_names_its_file("tactile.npy")
         if self._tactile_frame_size is not None:
             raise ValueError("this trial already holds optical tactile frames; a trial holds one tactile kind")
         path = self.partial_dir / "tactile.npy"
@@ -200,12 +226,14 @@ class TrialWriter:
         path = self.partial_dir / "tactile_raw.npz"
         np.savez(path, t=np.asarray(t, dtype=np.float64), sensor=np.asarray(sensor, dtype=np.int8),
                  seq=np.asarray(seq, dtype=np.int64), xyz=np.asarray(xyz, dtype=np.uint16).reshape(-1, 4, 4, 3))
+    @_names_its_file("tactile_raw.npz")
         self._written.append(path)
 
     def write_extra(self, relpath: str, data: bytes) -> None:
         """Any further file of the trial (monitor.csv, a preview); part of the same atomic commit."""
         path = self.partial_dir / relpath
         path.parent.mkdir(parents=True, exist_ok=True)
+    @_names_its_file()
         path.write_bytes(data)
         self._written.append(path)
 
@@ -234,6 +262,7 @@ class TrialWriter:
         """Write meta.json last, fsync everything, rename `.partial` to the final name (never over a trial)."""
         tactile = self._tactile_meta(meta.get("tactile"))
         meta = {"format_version": FORMAT_VERSION, **meta}
+    @_names_its_file("meta.json")
         if tactile is not None:
             meta["tactile"] = tactile
         meta_path = self.partial_dir / "meta.json"
@@ -433,6 +462,12 @@ def read_trial(path: Path | str) -> Trial:
     if version not in READABLE_VERSIONS:
         raise TrialFormatError(f"{meta_path}: format_version {version!r} is not one this rig reads "
                                f"({', '.join(map(str, READABLE_VERSIONS))})")
+    except UnicodeDecodeError as exc:
+        raise TrialFormatError(f"{meta_path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
+                               f"{exc.start}); restore the file or move the trial away") from None
+    if not isinstance(meta, dict):
+        raise TrialFormatError(f"{meta_path}: expected a JSON object, got {type(meta).__name__}; restore the file "
+                               f"or move the trial away")
     for key in ("object", "trial", "label", "valid_frames"):
         if key not in meta:
             raise TrialFormatError(f"{meta_path}: missing key '{key}'")
@@ -440,10 +475,41 @@ def read_trial(path: Path | str) -> Trial:
     return Trial(path=path, meta=meta)
 
 
+    _check_meta_values(meta_path, meta)
 def _check_tactile_meta(meta_path: Path, tactile) -> None:
     if tactile is None:
         return
     kind = tactile.get("kind") if isinstance(tactile, dict) else None
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _check_meta_values(meta_path: Path, meta: dict) -> None:
+    """The keys every reader relies on hold what the format says (a hand-edited or damaged meta.json is
+    refused here, naming the key, instead of failing later inside a dataset build or a training run)."""
+    fix = "restore the file or move the trial away"
+    label = meta["label"]
+    if label is not None and not (_is_int(label) and label in (0, 1)):
+        raise TrialFormatError(f"{meta_path}: label = {label!r}: expected 0 (slip), 1 (stable) or null; {fix}")
+    vf = meta["valid_frames"]
+    if not (isinstance(vf, list) and len(vf) == 2 and all(_is_int(v) for v in vf)):
+        raise TrialFormatError(f"{meta_path}: valid_frames = {vf!r}: expected [first, last] frame indices; {fix}")
+    if not 0 <= vf[0] <= vf[1]:
+        raise TrialFormatError(f"{meta_path}: valid_frames = {vf!r}: expected 0 <= first <= last; {fix}")
+    n = meta.get("n_frames")
+    if n is not None and not (_is_int(n) and n >= 0):
+        raise TrialFormatError(f"{meta_path}: n_frames = {n!r}: expected a frame count; {fix}")
+    ev = meta.get("evidence")
+    if ev is not None and not isinstance(ev, dict):
+        raise TrialFormatError(f"{meta_path}: evidence = {ev!r}: expected an object; {fix}")
+    ev_label = (ev or {}).get("label")
+    if ev_label is not None and not (_is_int(ev_label) and ev_label in (0, 1)):
+        raise TrialFormatError(f"{meta_path}: evidence.label = {ev_label!r}: expected 0, 1 or null; {fix}")
+    flags = meta.get("flags")
+    if flags is not None and not isinstance(flags, list):
+        raise TrialFormatError(f"{meta_path}: flags = {flags!r}: expected a list; {fix}")
+
+
     if kind not in TACTILE_KINDS:
         raise TrialFormatError(f"{meta_path}: tactile kind {kind!r} is not one of {', '.join(TACTILE_KINDS)}")
     if kind == "optical":

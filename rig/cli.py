@@ -7,7 +7,7 @@ import argparse
 import importlib
 import sys
 
-from rig.errors import UserError
+from rig.errors import UserError, os_error_line
 
 # Order is the order `rig --help` lists them.
 COMMAND_MODULES = [
@@ -62,6 +62,11 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except expected_errors() as exc:
         print(f"rig: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:             # `rig ... | head`: the reader left; nothing to report
+        return 0
+    except OSError as exc:              # what the machine refuses (full disk, read-only folder): one line too
+        print(f"rig: error: {os_error_line(exc)}", file=sys.stderr)
         return 2
 
 

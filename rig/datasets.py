@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from protocols.trial_files import Trial, TrialFormatError, atomic_write_json, list_trials
+from protocols.trial_files import PARTIAL_SUFFIX, Trial, TrialFormatError, atomic_write_json, read_trial
 from rig import tactile_encoding
 from rig.errors import UserError
 
@@ -247,6 +247,56 @@ def trial_frames(trial_row: dict) -> tuple[int, int]:
     return int(lo), int(hi)
 
 
+def scan_trials(data_dir: Path, objects: list[str] | None = None) -> tuple[list[Trial], list[dict]]:
+    """The completed trials under DATA, and {path, reason} for every trial folder that is not one (an
+    interrupted `.partial`, a folder without meta.json). A meta.json that exists but is damaged is an error
+    naming it (TrialFormatError -> UserError): that is a file to fix, not a trial to leave out quietly."""
+    trials, skips = [], []
+    for obj_dir in sorted(p for p in data_dir.iterdir() if p.is_dir()):
+        if objects is not None and obj_dir.name not in objects:
+            continue
+        for tdir in sorted(p for p in obj_dir.glob("trial_*") if p.is_dir()):
+            rel = tdir.relative_to(data_dir).as_posix()
+            if tdir.name.endswith(PARTIAL_SUFFIX):
+                skips.append({"path": rel, "reason": "interrupted (.partial; rig collect --resume redoes it)"})
+            elif not (tdir / "meta.json").is_file():
+                skips.append({"path": rel, "reason": "no meta.json (not a completed trial; rig collect --resume "
+                                                     "records it again)"})
+            else:
+                try:
+                    trials.append(read_trial(tdir))
+                except TrialFormatError as exc:
+                    raise UserError(str(exc)) from None
+    return trials, skips
+
+
+def trial_files_problem(tr: Trial, lo: int, hi: int) -> tuple[str, str] | None:
+    """(reason, detail) when the files behind frames lo..hi of a trial are not all there, else None: so a
+    dataset never holds a window whose frames training cannot load."""
+    if not (tr.path / "frames.csv").is_file():
+        return "no frames.csv", ""
+    try:
+        n = tr.n_frames
+    except (TrialFormatError, ValueError, KeyError) as exc:
+        return "unreadable frames.csv", str(exc)[:120]
+    if hi >= n:
+        return "valid_frames out of range", f"valid_frames {list(tr.valid_frames)} but frames.csv holds {n} frames"
+    missing = [i for i in range(lo, hi + 1) if not tr.image_path(i).is_file()]
+    if missing:
+        return "missing JPEGs", f"{len(missing)} of frames {lo}-{hi}, first color/{missing[0]:06d}.jpg"
+    if tactile_kind(tr) == "array":
+        path = tr.path / "tactile.npy"
+        if not path.is_file():
+            return "no tactile.npy", ""
+        try:
+            shape = np.load(path, mmap_mode="r").shape
+        except (OSError, ValueError) as exc:
+            return "unreadable tactile.npy", str(exc)[:120]
+        if len(shape) != 5 or shape[0] <= hi:
+            return "tactile.npy too short", f"shape {tuple(shape)}, frames up to {hi} needed"
+    return None
+
+
 def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule", drop_flagged: bool = False,
                   test_objects=None, val_objects=None, test_frac: float = 0.25, val_frac: float = 0.15,
                   seed: int = 0, sensors: int = 2, catalog: dict | None = None,
@@ -272,39 +322,42 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
         raise UserError(f"--lead-in must lie in [0, {seq_len - 1}] (seq_len - 1 gives a window ending at every "
                         f"valid frame)")
     sensor_ids = list(range(sensors))
-    try:
-        trials = list_trials(data_dir, objects=objects)
-    except TrialFormatError as exc:
-        raise UserError(str(exc)) from None
-    if not trials:
+    trials, skips = scan_trials(data_dir, objects)
+    if not trials and not skips:
         raise UserError(f"no completed trials under {data_dir}")
     catalog = _default_catalog() if catalog is None else catalog
 
-    skipped = Counter()
+    def skip(tr_path: Path, why: str, detail: str = "") -> None:
+        skips.append({"path": tr_path.relative_to(data_dir).as_posix(), "reason": why + (f" ({detail})" if detail
+                                                                                          else "")})
+
     rows, kinds = [], set()
     for tr in trials:
         if drop_flagged and tr.flagged:
-            skipped["flagged"] += 1
+            skip(tr.path, "flagged", "; ".join(map(str, tr.meta.get("flags") or [])))
             continue
-        lab = tr.label if label == "schedule" else tr.evidence_label
+        lab = tr.meta["label"] if label == "schedule" else tr.evidence_label
         if lab is None:
-            skipped["no evidence label"] += 1
+            skip(tr.path, "no evidence label" if label == "evidence" else "no label")
             continue
-        if lab not in (0, 1):
-            raise UserError(f"{tr.path}: label {lab!r} is neither 0 (slip) nor 1 (stable)")
         first, last = tr.valid_frames
         lo, hi = window_frames(first, last, lead_in)
+        problem = trial_files_problem(tr, lo, hi)
+        if problem:
+            skip(tr.path, *problem)
+            continue
         starts = trial_windows(lo, hi, seq_len)
         visible = slip_visible_frame(tr, slip_visible_mm) if lead_in and lab == 0 else None
         if visible is not None:
             starts = [st for st in starts if st + seq_len - 1 >= visible]
         if not starts:
-            skipped[f"fewer than {seq_len} valid frames"] += 1
+            skip(tr.path, f"fewer than {seq_len} valid frames", f"valid_frames {[first, last]}")
             continue
         kind = tactile_kind(tr)
         tactile_handler(kind).check_trial(tr, sensor_ids)
         kinds.add(kind)
         rows.append((tr, int(lab), (first, last), (lo, hi), visible, starts, object_category(tr, catalog), kind))
+    skipped = Counter(sk["reason"].split(" (")[0] for sk in skips)
     if not rows:
         reasons = ", ".join(f"{n} {why}" for why, n in skipped.items()) or "none usable"
         raise UserError(f"no usable trials under {data_dir} ({reasons})")
@@ -340,6 +393,7 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
         "split_params": {"test_objects": _parse_names(test_objects), "val_objects": _parse_names(val_objects),
                          "test_frac": test_frac, "val_frac": val_frac, "seed": seed},
         "skipped": dict(skipped),
+        "skipped_trials": skips,
         "tactile": tactile_handler(kind).params(sensor_ids),
         "labels": LABEL_NAMES,
         "objects": {o: {"split": split[o], "category": categories[o]} for o in sorted(categories)},

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from protocols.hooks import Progress
 from protocols.registry import ObjectInfo, load_registry
-from rig.commands.common import resolve_object_spec
+from rig.commands.common import check_fits_gripper, resolve_object_spec
 from rig.errors import UserError
 
 
@@ -50,6 +50,7 @@ def resolve_object(args, cfg: dict, data_dir: Path):
         info.category = getattr(args, "category", None) or info.category
         info.mass_g = float(getattr(args, "mass_g", None) or info.mass_g)
     return info, None
+    check_fits_gripper(name, info.width_mm, cfg, "--width-mm" if width is not None else str(data_dir / "objects.toml"))
 
 
 class ProgressBar:
@@ -76,3 +77,4 @@ class ProgressBar:
 
     def close(self) -> None:
         self._bar.close()
+            self._bar.write(f"note: {p.message}")

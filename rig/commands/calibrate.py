@@ -40,11 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_cfg_from_args(args)
     data_dir = check_data_dir(args.data)
-    info, spec = resolve_object(args, cfg, data_dir)
-    if not 0 < info.width_mm <= cfg["gripper"]["max_opening_mm"]:
-        from rig.errors import UserError
-        raise UserError(f"object '{info.name}' is {info.width_mm:g} mm wide: outside the gripper's usable range "
-                        f"(0, {cfg['gripper']['max_opening_mm']:g}] mm")
+    info, spec = resolve_object(args, cfg, data_dir)      # refuses an object wider than the gripper's opening
     speed = sim_speed_from_args(args)
     with open_view(args) as view, build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
         built.devices.arm.enable()

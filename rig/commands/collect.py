@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from protocols.collection import plan_widths, run_collection
+from protocols.collection import MANIFEST, check_resumable, plan_widths, read_manifest, run_collection
 from protocols.hooks import combine
 from protocols.registry import upsert_object
 from protocols.widths import parse_widths
@@ -124,6 +124,11 @@ def run(args: argparse.Namespace) -> int:
         planned, _ = plan_widths(cfg, info, args.trials, widths)       # validates before anything is written
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    manifest = data_dir / info.name / MANIFEST
+    if manifest.exists():                   # a damaged or mismatched session is refused before any device opens
+        session = read_manifest(manifest)
+        if args.resume:
+            check_resumable(manifest, session, info, planned, bool(widths), args.trials is not None)
     speed = sim_speed_from_args(args)
     with open_view(args) as view, build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
         hooks, reflex = rig_hooks(built, args.yes), None

@@ -50,4 +50,14 @@ def resolve_object_spec(args, cfg: dict, required: bool = True):
         close = sorted(catalog)[:8]
         raise UserError(f"unknown object '{name}' in the catalog {cfg['sim']['catalog'] or 'mock/objects.toml'} "
                         f"(known: {', '.join(close)}{', ...' if len(catalog) > 8 else ''})")
-    return catalog[name]
+    spec = catalog[name]
+    check_fits_gripper(name, spec.width_mm, cfg, f"the catalog {cfg['sim']['catalog'] or 'mock/objects.toml'}")
+    return spec
+
+
+def check_fits_gripper(name: str, width_mm: float, cfg: dict, where: str) -> None:
+    """Every command that grasps refuses an object the open gripper cannot reach around, before anything moves."""
+    top = cfg["gripper"]["max_opening_mm"]
+    if not 0 < width_mm <= top:
+        raise UserError(f"object '{name}' is {width_mm:g} mm wide ({where}): outside the gripper's usable range "
+                        f"(0, {top:g}] mm ([gripper] max_opening_mm); choose another object or fix its width")

@@ -1,11 +1,13 @@
-"""`rig config init FILE` writes the commented default config; `rig config show` prints the effective one."""
+"""`rig config init FILE` writes the commented default config; `rig config show` prints the effective one;
+`rig config limits` lists what every key may hold (rig.config_limits)."""
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
 
-from rig.config import default_text, load_config
+from rig.config import default_text, defaults, load_config
+from rig.config_limits import describe
 from rig.errors import UserError
 
 
@@ -20,6 +22,8 @@ def register(sub) -> None:
     show = csub.add_parser("show", help="print the effective config (defaults + --config FILE)")
     show.add_argument("--config", default=None)
     show.set_defaults(handler=_show)
+    limits = csub.add_parser("limits", help="the allowed range or choices of every config key")
+    limits.set_defaults(handler=_limits)
 
 
 def _init(args: argparse.Namespace) -> int:
@@ -36,4 +40,12 @@ def _init(args: argparse.Namespace) -> int:
 
 def _show(args: argparse.Namespace) -> int:
     print(json.dumps(load_config(args.config), indent=2))
+    return 0
+
+
+def _limits(args: argparse.Namespace) -> int:
+    for section, table in defaults().items():
+        for key, default in table.items():
+            allowed = describe(section, key, f"{key}[i]" if isinstance(default, list) else key) or "-"
+            print(f"{f'[{section}] {key}':<36} {allowed:<44} default {json.dumps(default)}")
     return 0

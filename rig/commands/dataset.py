@@ -43,8 +43,8 @@ def _build(args: argparse.Namespace) -> int:
     s = ds.summary()["splits"]
     print(f"wrote {ds.root / 'manifest.json'}: " + ", ".join(
         f"{k} {v['objects']} objects / {v['windows']} windows" for k, v in s.items()))
-    for why, n in ds.manifest["skipped"].items():
-        print(f"skipped {n} trial(s): {why}")
+    for sk in ds.manifest["skipped_trials"]:
+        print(f"skipped {sk['path']}: {sk['reason']}")
     for w in ds.warnings():
         print(f"warning: {w}")
     return 0
