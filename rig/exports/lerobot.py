@@ -126,7 +126,6 @@ class _RollingFiles:
         self.limit = limit_mb * 1024 * 1024
         self.chunks_size = chunks_size
         self.chunk = self.file = 0
-        self.opened = False
 
     def path(self) -> Path:
         return self.root / self.template.format(chunk_index=self.chunk, file_index=self.file, **self.fmt)

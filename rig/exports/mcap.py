@@ -34,12 +34,15 @@ class McapSummary:
 
 
 def trials_of(source: Path, include_calibration: bool = False) -> list[Trial]:
-    """A trial folder -> [it]; a DATA folder -> its completed trials."""
+    """A trial folder -> [it]; an object folder (DATA/<object>) -> its trials; a DATA folder -> all of them."""
     if (source / "meta.json").exists() or source.name.endswith(".partial"):
         return [read_trial(source)]
     if not source.is_dir():
         raise UserError(f"{source}: no such trial or data folder; pass DATA/<object>/trial_NNN or DATA")
-    trials = list_trials(source, include_calibration=include_calibration)
+    if any((d / "meta.json").exists() for d in source.glob("trial_*")):
+        trials = list_trials(source.parent, objects=[source.name], include_calibration=include_calibration)
+    else:
+        trials = list_trials(source, include_calibration=include_calibration)
     if not trials:
         raise UserError(f"{source}: no completed trials (a trial folder holds meta.json); record some with rig collect")
     return trials
