@@ -8,12 +8,11 @@ uSPa44 and XR1844 put the 16 taxels of a controller on the same 16 IDs, with the
 does, and says which:
 * a pressed taxel: given the taxel the user pressed during the capture (`pressed=(row, col)`), the ID whose Z
   rose most on each controller names the scheme (decisive);
-* start/stop frames (0x200|ctrl, data 07 00 / 07 01) on the bus: old firmware, which uSPa44 boards never use
-  (the frame is one of their own taxel IDs): XR1844 (decisive);
-* the payload format: X, Y, Z little-endian in bytes 0-5 is the current firmware, known from uSPa44 captures;
-  big-endian in bytes 1-6 is the older firmware's (REFERENCE.md section 3). This only makes one "likely", and
-  the report says so, with the press that settles it.
-Without any of them it says plainly that both fit and how to tell them apart on the hardware.
+* the payload format: X, Y, Z little-endian in bytes 0-5 is the current firmware's, known from uSPa44 captures
+  (REFERENCE.md section 3). This only makes uSPa44 "likely", and the report says so, with the press that
+  settles it. Big-endian in bytes 1-6 is the older firmware's, which says nothing about the ID scheme.
+Start/stop frames (0x200|ctrl, 07 00 / 07 01) are counted but decide nothing here: 0x200|ctrl is a taxel ID
+under both schemes. Without a press it says plainly that both fit and how to tell them apart on the hardware.
 """
 from __future__ import annotations
 
@@ -47,7 +46,7 @@ class ProbedId:
     be_noise: float | None
     le_fixed_low: int = 0                          # axes whose low byte never changed (a filler byte)
     be_fixed_low: int = 0
-    le_z_rise: float = 0.0                         # max Z minus median Z, each decode (a press shows here)
+    le_z_rise: float = 0.0                         # max Z minus min Z, each decode (a press shows here)
     be_z_rise: float = 0.0
 
 
@@ -75,14 +74,14 @@ class ProbeReport:
     byte_order_evidence: str = ""
     scheme: str | None = None                      # the guess, or None when the candidates tie
     controller_ids: list[int] = field(default_factory=list)
-    scheme_basis: str = ""                          # "ids", "pressed taxel", "start frames", "payload" or ""
+    scheme_basis: str = ""                          # "ids", "pressed taxel", "payload" or "" (undecided)
     scheme_evidence: str = ""
     tied: list[str] = field(default_factory=list)   # schemes that fit the IDs equally well
     pressed: tuple[int, int] | None = None
 
     @property
     def certain(self) -> bool:
-        return self.scheme is not None and self.scheme_basis in ("ids", "pressed taxel", "start frames")
+        return self.scheme is not None and self.scheme_basis in ("ids", "pressed taxel")
 
     def format(self, max_ids: int = 64) -> str:
         """The report as text for `rig tactile-probe`."""
@@ -155,7 +154,6 @@ class _Accumulator:
     def __init__(self, report: ProbeReport):
         self.rep = report
         self.per: dict[int, dict] = {}
-        self.start_stop: set[int] = set()
 
     def add(self, msg: can.Message) -> None:
         rep = self.rep
@@ -175,21 +173,21 @@ class _Accumulator:
             rep.short_frames += 1
             if data in (START_DATA, STOP_DATA) and msg.arbitration_id & ~0xF == START_STOP_BASE:
                 rep.start_stop_frames += 1
-                self.start_stop.add(msg.arbitration_id & 0xF)
         d = self.per.setdefault(msg.arbitration_id, {"count": 0, "t0": msg.timestamp, "t1": msg.timestamp,
-                                                     "dlcs": set(), "le": [], "be": [], "le_zmax": 0, "be_zmax": 0})
+                                                     "dlcs": set(), "le": [], "be": [], "le_z": [0xFFFF, 0],
+                                                     "be_z": [0xFFFF, 0]})
         d["count"] += 1
         d["t1"] = msg.timestamp
         d["dlcs"].add(n)
         if n >= 6:
             v = (int.from_bytes(data[0:2], "little"), int.from_bytes(data[2:4], "little"),
                  int.from_bytes(data[4:6], "little"))
-            d["le_zmax"] = max(d["le_zmax"], v[2])
+            d["le_z"] = [min(d["le_z"][0], v[2]), max(d["le_z"][1], v[2])]
             if len(d["le"]) < MAX_VALUES:
                 d["le"].append(v)
         if n >= 7:
             v = (int.from_bytes(data[1:3], "big"), int.from_bytes(data[3:5], "big"), int.from_bytes(data[5:7], "big"))
-            d["be_zmax"] = max(d["be_zmax"], v[2])
+            d["be_z"] = [min(d["be_z"][0], v[2]), max(d["be_z"][1], v[2])]
             if len(d["be"]) < MAX_VALUES:
                 d["be"].append(v)
 
@@ -201,13 +199,13 @@ class _Accumulator:
             rate = (d["count"] - 1) / span if span > 0 and d["count"] > 1 else 0.0
             le = tuple(float(v) for v in np.mean(d["le"], axis=0)) if d["le"] else None
             be = tuple(float(v) for v in np.mean(d["be"], axis=0)) if d["be"] else None
-            le_rise = float(d["le_zmax"] - np.median([v[2] for v in d["le"]])) if d["le"] else 0.0
-            be_rise = float(d["be_zmax"] - np.median([v[2] for v in d["be"]])) if d["be"] else 0.0
+            le_rise = float(d["le_z"][1] - d["le_z"][0]) if d["le"] else 0.0
+            be_rise = float(d["be_z"][1] - d["be_z"][0]) if d["be"] else 0.0
             rep.ids.append(ProbedId(can_id, d["count"], rate, tuple(sorted(d["dlcs"])), le, be,
                                     _noise(d["le"]), _noise(d["be"]), _fixed_low_bytes(d["le"]),
                                     _fixed_low_bytes(d["be"]), le_rise, be_rise))
         _guess_byte_order(rep)
-        _guess_scheme(rep, self.start_stop)
+        _guess_scheme(rep)
         return rep
 
 
@@ -267,7 +265,7 @@ def _guess_byte_order(rep: ProbeReport) -> None:
         rep.byte_order = "be"
 
 
-def _guess_scheme(rep: ProbeReport, start_stop_ctrls: set[int]) -> None:
+def _guess_scheme(rep: ProbeReport) -> None:
     seen = {p.can_id for p in rep.ids if p.dlcs and max(p.dlcs) >= 6}
     for scheme in ("uSPa44", "XR1944", "XR1844"):
         ctrls, explained = [], set()
@@ -295,19 +293,12 @@ def _guess_scheme(rep: ProbeReport, start_stop_ctrls: set[int]) -> None:
     by_id = {p.can_id: p for p in rep.ids}
     if rep.pressed is not None and _decide_by_press(rep, by_id):
         return
-    if start_stop_ctrls & set(best.controller_ids):
-        rep.scheme, rep.scheme_basis = "XR1844", "start frames"
-        rep.scheme_evidence = (f"{rep.start_stop_frames} start/stop frames (0x200|ctrl, 07 00 / 07 01) on the bus: "
-                               f"old firmware, which uSPa44 boards never use")
-        return
     if rep.byte_order == "le":
         rep.scheme, rep.scheme_basis = "uSPa44", "payload"
         rep.scheme_evidence = ("the payload is little-endian X, Y, Z in bytes 0-5, the current firmware's, known "
                                "from uSPa44 captures; XR1844 uses the same IDs with the columns mirrored")
     elif rep.byte_order == "be":
-        rep.scheme, rep.scheme_basis = "XR1844", "payload"
-        rep.scheme_evidence = ("the payload is big-endian X, Y, Z in bytes 1-6, the older firmware's; uSPa44 uses "
-                               "the same IDs with the columns mirrored")
+        rep.scheme_evidence = "the older firmware's big-endian payload says nothing about the ID scheme"
     else:
         rep.scheme_evidence = "the byte order is undecided too"
 
