@@ -85,8 +85,6 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     fsync_dir(path.parent)
 
 
-def atomic_write_json(path: Path, obj) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n").encode())
 def _names_its_file(name: str | None = None):
     """An OSError inside a TrialWriter method names the file it was writing (`name` in the partial folder, or
     the method's first argument): a failed write() or fsync() carries no filename, and a full disk should say
@@ -104,6 +102,8 @@ def _names_its_file(name: str | None = None):
     return wrap
 
 
+def atomic_write_json(path: Path, obj) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n").encode())
 
 
 def _json_default(o):
@@ -184,21 +184,21 @@ class TrialWriter:
         path.write_bytes(data)
         self._written.append(path)
 
+    @_names_its_file("frames.csv")
     def write_frames(self, rows: list[dict]) -> None:
         path = self.partial_dir / "frames.csv"
         with open(path, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=FRAME_COLUMNS, extrasaction="ignore")
-    @_names_its_file("frames.csv")
             w.writeheader()
             for row in rows:
                 w.writerow({k: _fmt(row.get(k, "")) for k in FRAME_COLUMNS})
         self._written.append(path)
 
+    @_names_its_file("tactile.npy")
     def write_tactile(self, tactile: np.ndarray) -> None:
         tactile = np.asarray(tactile)
         if tactile.dtype != np.uint16 or tactile.ndim != 5 or tactile.shape[2:] != (4, 4, 3):
             raise ValueError(f"tactile must be uint16 (T, S, 4, 4, 3), got {tactile.dtype} {tactile.shape}")
-    @_names_its_file("tactile.npy")
         if self._tactile_frame_size is not None:
             raise ValueError("this trial already holds optical tactile frames; a trial holds one tactile kind")
         path = self.partial_dir / "tactile.npy"
@@ -222,18 +222,18 @@ class TrialWriter:
         path.write_bytes(data)
         self._written.append(path)
 
+    @_names_its_file("tactile_raw.npz")
     def write_tactile_raw(self, t: np.ndarray, sensor: np.ndarray, seq: np.ndarray, xyz: np.ndarray) -> None:
         path = self.partial_dir / "tactile_raw.npz"
         np.savez(path, t=np.asarray(t, dtype=np.float64), sensor=np.asarray(sensor, dtype=np.int8),
                  seq=np.asarray(seq, dtype=np.int64), xyz=np.asarray(xyz, dtype=np.uint16).reshape(-1, 4, 4, 3))
-    @_names_its_file("tactile_raw.npz")
         self._written.append(path)
 
+    @_names_its_file()
     def write_extra(self, relpath: str, data: bytes) -> None:
         """Any further file of the trial (monitor.csv, a preview); part of the same atomic commit."""
         path = self.partial_dir / relpath
         path.parent.mkdir(parents=True, exist_ok=True)
-    @_names_its_file()
         path.write_bytes(data)
         self._written.append(path)
 
@@ -258,11 +258,11 @@ class TrialWriter:
                 raise ValueError(f"meta declares tactile {key} {declared[key]!r} but the trial holds {value!r}")
         return {**declared, **(written or {})}
 
+    @_names_its_file("meta.json")
     def commit(self, meta: dict) -> Path:
         """Write meta.json last, fsync everything, rename `.partial` to the final name (never over a trial)."""
         tactile = self._tactile_meta(meta.get("tactile"))
         meta = {"format_version": FORMAT_VERSION, **meta}
-    @_names_its_file("meta.json")
         if tactile is not None:
             meta["tactile"] = tactile
         meta_path = self.partial_dir / "meta.json"
@@ -458,28 +458,24 @@ def read_trial(path: Path | str) -> Trial:
         raise TrialFormatError(f"{meta_path}: missing (not a trial folder)") from None
     except json.JSONDecodeError as exc:
         raise TrialFormatError(f"{meta_path}: not valid JSON ({exc})") from None
-    version = meta.get("format_version")
-    if version not in READABLE_VERSIONS:
-        raise TrialFormatError(f"{meta_path}: format_version {version!r} is not one this rig reads "
-                               f"({', '.join(map(str, READABLE_VERSIONS))})")
     except UnicodeDecodeError as exc:
         raise TrialFormatError(f"{meta_path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
                                f"{exc.start}); restore the file or move the trial away") from None
     if not isinstance(meta, dict):
         raise TrialFormatError(f"{meta_path}: expected a JSON object, got {type(meta).__name__}; restore the file "
                                f"or move the trial away")
+    version = meta.get("format_version")
+    if version not in READABLE_VERSIONS:
+        raise TrialFormatError(f"{meta_path}: format_version {version!r} is not one this rig reads "
+                               f"({', '.join(map(str, READABLE_VERSIONS))})")
     for key in ("object", "trial", "label", "valid_frames"):
         if key not in meta:
             raise TrialFormatError(f"{meta_path}: missing key '{key}'")
+    _check_meta_values(meta_path, meta)
     _check_tactile_meta(meta_path, meta.get("tactile"))
     return Trial(path=path, meta=meta)
 
 
-    _check_meta_values(meta_path, meta)
-def _check_tactile_meta(meta_path: Path, tactile) -> None:
-    if tactile is None:
-        return
-    kind = tactile.get("kind") if isinstance(tactile, dict) else None
 def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
@@ -510,6 +506,10 @@ def _check_meta_values(meta_path: Path, meta: dict) -> None:
         raise TrialFormatError(f"{meta_path}: flags = {flags!r}: expected a list; {fix}")
 
 
+def _check_tactile_meta(meta_path: Path, tactile) -> None:
+    if tactile is None:
+        return
+    kind = tactile.get("kind") if isinstance(tactile, dict) else None
     if kind not in TACTILE_KINDS:
         raise TrialFormatError(f"{meta_path}: tactile kind {kind!r} is not one of {', '.join(TACTILE_KINDS)}")
     if kind == "optical":

@@ -49,8 +49,8 @@ def resolve_object(args, cfg: dict, data_dir: Path):
         info.width_mm = float(width)
         info.category = getattr(args, "category", None) or info.category
         info.mass_g = float(getattr(args, "mass_g", None) or info.mass_g)
-    return info, None
     check_fits_gripper(name, info.width_mm, cfg, "--width-mm" if width is not None else str(data_dir / "objects.toml"))
+    return info, None
 
 
 class ProgressBar:
@@ -74,7 +74,7 @@ class ProgressBar:
             self._bar.set_postfix_str(f"{p.trial}: {p.message}", refresh=True)
         elif p.kind == "note":
             self.notes.append(p.message)
+            self._bar.write(f"note: {p.message}")
 
     def close(self) -> None:
         self._bar.close()
-            self._bar.write(f"note: {p.message}")
