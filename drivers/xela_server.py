@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from contextlib import ExitStack
 
 import numpy as np
 import websockets
@@ -66,6 +67,7 @@ class XelaServerSensors(TactileReadings):
         self.models: list[str | None] = [None] * self._n
         self.welcome: dict | None = None
         self._ws = None
+        self._ws_stack: ExitStack | None = None
         self._last_seq = None
         self._last_data: list[str | None] = [None] * self._n
         self._t_new = 0.0                    # rig-clock time of the newest new reading (or of the connect)
@@ -117,22 +119,25 @@ class XelaServerSensors(TactileReadings):
         self.stop()
 
     def _connect(self):
+        """A connection (entered as its context manager, closed by `_close`), or None after a bounded try."""
+        stack = ExitStack()
         try:
-            ws = connect(self.url, open_timeout=self.connect_timeout_s, close_timeout=0.5, proxy=None,
-                         compression=None)
+            ws = stack.enter_context(connect(self.url, open_timeout=self.connect_timeout_s, close_timeout=0.5,
+                                             proxy=None, compression=None))
         except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
             self.counters["failed_connects"] += 1
             self._last_error = str(exc) or type(exc).__name__
             return None
+        self._ws_stack = stack
         self.counters["connects"] += 1
         self._last_seq = None               # a restarted server numbers from scratch
         return ws
 
     def _close(self) -> None:
-        ws, self._ws = self._ws, None
-        if ws is not None:
+        stack, self._ws_stack, self._ws = self._ws_stack, None, None
+        if stack is not None:
             try:
-                ws.close()
+                stack.close()
             except Exception:               # closing a dead socket must not fail a stop
                 pass
 
