@@ -21,7 +21,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
 import numpy as np  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
+from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from protocols.trial_files import Trial  # noqa: E402
 
@@ -130,23 +130,48 @@ def _shade_phases(ax, t: np.ndarray, spans: list[tuple[int, int, str]]) -> None:
         ax.axvspan(t[first] - dt / 2, t[last] + dt / 2, color=PHASE_COLORS.get(name, "#f0f0f0"), alpha=0.6, lw=0)
 
 
-def _tactile_panel(ax, delta: np.ndarray, vmax: float, shear_scale: float, cmap) -> object:
+SLOT_W, SLOT_H, THUMB_W = 340, 240, 320      # strip geometry in pixels: one slot per moment
+
+
+def _strip_axes(ax, k: int, ylabel: str) -> None:
+    """One axes holds a whole strip (one axes per picture would cost most of the sheet's drawing time)."""
+    ax.set_xlim(0, k * SLOT_W)
+    ax.set_ylim(SLOT_H, 0)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    for side in ax.spines.values():
+        side.set_visible(False)
+    ax.set_ylabel(ylabel, fontsize=9)
+
+
+def _image_slot(ax, j: int, image: np.ndarray, edge: str | None = None) -> None:
+    x0 = j * SLOT_W + (SLOT_W - THUMB_W) / 2
+    h = THUMB_W * image.shape[0] / image.shape[1]
+    y0 = (SLOT_H - h) / 2
+    ax.imshow(image, extent=(x0, x0 + THUMB_W, y0 + h, y0), interpolation="antialiased")
+    if edge is not None:
+        ax.add_patch(Rectangle((x0, y0), THUMB_W, h, fill=False, edgecolor=edge, linewidth=3))
+
+
+def _tactile_slot(ax, j: int, delta: np.ndarray, vmax: float, shear_scale: float, cmap):
     """One sensor at one moment: normal (Z) as a heatmap, shear (X right, Y up) as arrows from each taxel's
     centre; arrows shorter than 0.15 taxel (noise) are left out."""
     normal = np.clip(delta[..., 2], 0, None)
-    im = ax.imshow(normal, cmap=cmap, vmin=0, vmax=vmax, interpolation="nearest")
-    yy, xx = np.mgrid[0:normal.shape[0], 0:normal.shape[1]]
+    rows, cols = normal.shape
+    size = SLOT_H
+    cell = size / rows
+    x0 = j * SLOT_W + (SLOT_W - size) / 2
+    im = ax.imshow(normal, cmap=cmap, vmin=0, vmax=vmax, interpolation="nearest",
+                   extent=(x0, x0 + cols * cell, rows * cell, 0))
+    yy, xx = np.mgrid[0:rows, 0:cols]
     u, v = delta[..., 0].copy(), -delta[..., 1].copy()
     small = np.hypot(u, v) < 0.15 * shear_scale
     u[small] = np.nan
     v[small] = np.nan
-    ax.quiver(xx, yy, u, v, color="#00d5ff", angles="xy", scale_units="xy", scale=shear_scale, width=0.035,
-              headwidth=3, headlength=3, headaxislength=2.7, minlength=0, pivot="tail", edgecolor="black",
-              linewidth=0.4)
-    ax.set_xlim(-0.5, normal.shape[1] - 0.5)
-    ax.set_ylim(normal.shape[0] - 0.5, -0.5)
-    ax.set_xticks([])
-    ax.set_yticks([])
+    ax.quiver(x0 + (xx + 0.5) * cell, (yy + 0.5) * cell, u, v, color="#00d5ff", angles="xy", scale_units="xy",
+              scale=shear_scale / cell, width=0.0035, headwidth=3, headlength=3, headaxislength=2.7, minlength=0,
+              pivot="tail", edgecolor="black", linewidth=0.4)
     return im
 
 
@@ -179,55 +204,40 @@ def render_sheet(trial: Trial, n_moments: int = 7):
     if flags:
         fig.text(0.5, 0.955, "flags: " + "; ".join(flags), ha="center", fontsize=9, color="#b30000")
 
-    # camera strip
-    strip = outer[0].subgridspec(1, k, wspace=0.04)
+    # camera strip, then the tactile maps at the same moments (all strips share one x axis of slots)
+    ax = fig.add_subplot(outer[0])
+    _strip_axes(ax, k, "camera")
     for j, i in enumerate(moments):
-        ax = fig.add_subplot(strip[0, j])
-        ax.imshow(trial.image(i))
-        ax.set_xticks([])
-        ax.set_yticks([])
-        for side in ax.spines.values():
-            side.set_edgecolor(PHASE_COLORS.get(phases[i], "#999999"))
-            side.set_linewidth(4)
-        ax.set_title(f"frame {i} · {phases[i] or '-'} · {t[i]:.2f} s", fontsize=8)
-        if j == 0:
-            ax.set_ylabel("camera", fontsize=9)
-
-    # tactile maps at the same moments
+        _image_slot(ax, j, trial.image(i), PHASE_COLORS.get(phases[i], "#999999"))
+        ax.text((j + 0.5) * SLOT_W, -6, f"frame {i} · {phases[i] or '-'} · {t[i]:.2f} s", ha="center",
+                va="bottom", fontsize=8)
     cmap = plt.get_cmap("magma")
     if deltas is not None:
         normal_all = np.clip(deltas[..., 2], 0, None)
         vmax = max(1.0, float(np.percentile(normal_all.max(axis=(2, 3)), 99.5)))
         shear = np.hypot(deltas[..., 0], deltas[..., 1])
-        shear_max = max(1.0, float(shear.max()))
-        shear_scale = shear_max / 0.9                       # the largest arrow spans about one taxel
+        shear_scale = max(1.0, float(shear.max())) / 0.9     # the largest arrow spans about one taxel
+        im = None
         for s in range(deltas.shape[1]):
-            row = outer[1 + s].subgridspec(1, k, wspace=0.04)
-            im = None
+            ax = fig.add_subplot(outer[1 + s])
+            name = SENSOR_NAMES[s] if s < len(SENSOR_NAMES) else f"sensor {s}"
+            _strip_axes(ax, k, f"{name}\nnormal + shear")
             for j, i in enumerate(moments):
-                ax = fig.add_subplot(row[0, j])
-                im = _tactile_panel(ax, deltas[i, s], vmax, shear_scale, cmap)
-                if j == 0:
-                    name = SENSOR_NAMES[s] if s < len(SENSOR_NAMES) else f"sensor {s}"
-                    ax.set_ylabel(f"{name}\nnormal + shear", fontsize=9)
-            cax = fig.add_axes([0.94, outer[1 + s].get_position(fig).y0 + 0.01, 0.008,
-                                outer[1 + s].get_position(fig).height - 0.02])
-            cb = fig.colorbar(im, cax=cax)
-            cb.set_label("Z counts", fontsize=7)
-            cb.ax.tick_params(labelsize=7)
-        fig.text(0.07, outer[1 + deltas.shape[1] - 1].get_position(fig).y0 - 0.012,
+                im = _tactile_slot(ax, j, deltas[i, s], vmax, shear_scale, cmap)
+        top = outer[1].get_position(fig)
+        bottom = outer[deltas.shape[1]].get_position(fig)
+        cax = fig.add_axes([0.94, bottom.y0 + 0.01, 0.008, top.y1 - bottom.y0 - 0.02])
+        cb = fig.colorbar(im, cax=cax)
+        cb.set_label("normal Z counts above baseline", fontsize=7)
+        cb.ax.tick_params(labelsize=7)
+        fig.text(0.07, bottom.y0 - 0.006,
                  f"arrows: shear above baseline (X right, Y up), one taxel long = {shear_scale:.0f} counts; "
-                 f"heatmap: normal Z above baseline", fontsize=7,
-                 color="#444444", va="top")
+                 f"heatmap: normal Z above baseline", fontsize=7, color="#444444", va="top")
     elif optical:
-        row = outer[1].subgridspec(1, k, wspace=0.04)
+        ax = fig.add_subplot(outer[1])
+        _strip_axes(ax, k, "tactile (optical)")
         for j, i in enumerate(moments):
-            ax = fig.add_subplot(row[0, j])
-            ax.imshow(trial.tactile_image(i))
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if j == 0:
-                ax.set_ylabel("tactile (optical)", fontsize=9)
+            _image_slot(ax, j, trial.tactile_image(i))
 
     # time series
     first_series = 1 + n_tac_rows
