@@ -12,7 +12,9 @@ Why it is built this way (REFERENCE.md section 2):
   counted in `stats.overflowed`). Frames the device sent but we never saw are counted in `stats.dropped` from
   frame-number gaps (drivers/frame_gaps.py); timestamps decide only for frames without a device counter (no
   frame-counter metadata) or where the numbers reset, so timestamp jitter is never counted as a drop.
-* `context` lets the simulated rig inject its `rs.software_device`, so this same code runs in every test.
+* `context` lets the simulated rig inject its `rs.software_device`, so this same code runs in every test;
+  `playback` plays a recorded file (`config.enable_device_from_file`, at its recorded pace) through the same
+  pipeline, queue and reader, so a session can be replayed without the camera.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ import os
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -180,7 +183,7 @@ class RealSenseCamera:
                  crop: tuple[int, int, int, int] | None = (160, 0, 960, 720),
                  out_size: tuple[int, int] = (640, 480), queue_size: int = 64, exposure_us: int = 0,
                  start_timeout_s: float = 2.0, context=None, clock: Clock | None = None,
-                 buffer_frames: int = 256):
+                 buffer_frames: int = 256, playback: str = ""):
         if crop is not None:
             x, y, w, h = crop
             if x < 0 or y < 0 or w <= 0 or h <= 0 or x + w > width or y + h > height:
@@ -192,6 +195,7 @@ class RealSenseCamera:
         self.queue_size = int(queue_size)
         self.exposure_us = int(exposure_us)
         self.start_timeout_s = float(start_timeout_s)
+        self.playback = str(playback or "")
         self.clock = clock or HOST_CLOCK
         self._context = context
         self._stats = StreamStats()
@@ -238,6 +242,9 @@ class RealSenseCamera:
             return
         rs = load_pyrealsense2()
         ctx = self._context if self._context is not None else rs.context()
+        if self.playback:
+            self._start_playback(rs, ctx)
+            return
         dev = self._find_device(rs, ctx)
         sensor = next((s for s in dev.query_sensors() if _info(s, rs.camera_info.name) == COLOR_SENSOR_NAME), None)
         if sensor is None:
@@ -258,11 +265,38 @@ class RealSenseCamera:
                             if p.stream_type() == rs.stream.color and p.format() == rs.format.rgb8})
             raise CameraError(f"camera {self._device_info['serial']} cannot stream {self.mode} ({exc}); "
                               f"supported rgb8 modes: {', '.join(modes) or 'none'}") from None
+        self._start_reader(rs)
+
+    def _start_reader(self, rs) -> None:
         self._buffer.clear()
         self._reader_error = None
         self._running = True
         self._thread = threading.Thread(target=self._reader, args=(rs,), name="realsense-reader", daemon=True)
         self._thread.start()
+
+    def _start_playback(self, rs, ctx) -> None:
+        """[camera] playback: a recorded file through the same pipeline, frame queue and reader, at its
+        recorded pace (the options were fixed when it was recorded; none are set)."""
+        path = Path(self.playback)
+        if not path.is_file():
+            raise NoDevice(f"[camera] playback {path}: no such file (record one with realsense-viewer or "
+                           "rs.recorder; librealsense 2.58+ writes .db3, older versions .bag)")
+        cfg = rs.config()
+        cfg.enable_device_from_file(str(path), repeat_playback=False)
+        cfg.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
+        self._queue = rs.frame_queue(self.queue_size, keep_frames=True)
+        self._pipeline = rs.pipeline(ctx)
+        try:
+            profile = self._pipeline.start(cfg, self._queue)
+        except RuntimeError as exc:
+            self._pipeline = None
+            raise CameraError(f"[camera] playback {path} cannot be played as {self.mode} ({exc}); set [camera] "
+                              f"width, height and fps to the recorded colour stream") from None
+        dev = profile.get_device()
+        dev.as_playback().set_real_time(True)
+        self._device_info = {"model": _info(dev, rs.camera_info.name), "serial": _info(dev, rs.camera_info.serial_number),
+                             "firmware": _info(dev, rs.camera_info.firmware_version), "address": f"playback:{path}"}
+        self._start_reader(rs)
 
     def read(self, timeout_s: float = 1.0) -> ColorFrame:
         if not self._running and not len(self._buffer):

@@ -86,7 +86,7 @@ def _camera_kwargs(cfg: dict) -> dict:
     c = cfg["camera"]
     return dict(serial=c["serial"], width=c["width"], height=c["height"], fps=c["fps"], crop=tuple(c["crop"]),
                 out_size=(c["out_width"], c["out_height"]), queue_size=c["queue_size"],
-                exposure_us=c["exposure_us"], start_timeout_s=c["start_timeout_s"])
+                exposure_us=c["exposure_us"], start_timeout_s=c["start_timeout_s"], playback=c["playback"])
 
 
 def _tactile_kwargs(cfg: dict) -> dict:
@@ -146,6 +146,7 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
         cam_kwargs = _camera_kwargs(cfg)
         cam_kwargs.pop("serial")
         cam_kwargs.pop("start_timeout_s")
+        cam_kwargs.pop("playback")
         sim = SimRig(object_spec, speed=speed, seed=s["seed"], f_max_n=cfg["gripper"]["force_limit_n"],
                      geometry=geometry, camera_kwargs=cam_kwargs, layout=xela_layout(cfg),
                      tactile_rate_hz=cfg["tactile"]["rate_hz"])
