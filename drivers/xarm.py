@@ -62,6 +62,7 @@ from drivers.gripper_table import GripperRangeError, GripperTable
 from drivers.types import ArmState, Clock, DeviceInfo
 
 log = logging.getLogger(__name__)
+log.addHandler(logging.NullHandler())    # not Python's last-resort stderr: the application decides (rig -v)
 sdk_log = logging.getLogger(__name__ + ".sdk")
 
 Pose = tuple[float, float, float, float, float, float]
@@ -338,6 +339,9 @@ def probe_controller(ip: str, timeout_s: float) -> str:
                 if not chunk:
                     return "the controller closed the connection"
                 got += chunk
+            trans_id, prot_id, _, register = struct.unpack(">HHHB", got[:7])
+            if (trans_id, prot_id, register) != (1, 2, 1):
+                return "something answered on port 502, but not as an xArm controller"
             return ""
     except socket.timeout:
         return f"no reply within {timeout_s:g} s"

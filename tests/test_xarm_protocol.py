@@ -5,6 +5,8 @@ ArmStopUnconfirmed. command_timeout_s is 0.3 s here; the measured time of each c
 from __future__ import annotations
 
 import itertools
+import logging
+import socket
 import threading
 import time
 
@@ -268,3 +270,53 @@ def test_rig_collect_mock_runs_end_to_end_through_the_protocol_controller(tmp_pa
     assert len(trials) == 2
     arm = next(d for d in trials[0].meta["devices"] if d["kind"] == "arm")
     assert arm["serial"] == XArmController.SERIAL and arm["address"].startswith("127.0.2.")
+
+
+def test_a_service_that_is_not_an_xarm_controller_is_named_so():
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    host = next(_HOSTS)
+    srv.bind((host, COMMAND_PORT))
+    srv.listen(1)
+
+    def answer_like_a_web_server():
+        conn, _ = srv.accept()
+        conn.recv(64)
+        conn.sendall(b"HTTP/1.1 400 Bad Request\r\n\r\n")
+        conn.close()
+
+    threading.Thread(target=answer_like_a_web_server, daemon=True).start()
+    try:
+        with pytest.raises(NoDevice, match="not as an xArm controller"):
+            XArmDriver(host, connect_timeout_s=1.0).connect()
+    finally:
+        srv.close()
+
+
+def test_sdk_log_records_reach_our_logging_and_never_stdout(capsys, caplog):
+    from drivers.xarm import load_sdk
+    load_sdk()                                         # the quiet import: the SDK prints on import
+    from xarm.core.utils.log import logger as sdk_logger
+    capsys.readouterr()
+    with caplog.at_level(logging.INFO, logger="drivers.xarm.sdk"):
+        sdk_logger.error("[report-socket] socket read timeout")
+    assert capsys.readouterr().out == ""
+    assert [(r.name, r.levelno, r.getMessage()) for r in caplog.records] == \
+        [("drivers.xarm.sdk", logging.ERROR, "[report-socket] socket read timeout")]
+
+
+def test_rig_log_file_and_verbose_carry_the_sdk_records(tmp_path, capsys):
+    from rig.log_setup import configure
+    log_file = tmp_path / "rig.log"
+    try:
+        configure(verbose=1, log_file=str(log_file))
+        logging.getLogger("drivers.xarm.sdk").error("[report-socket] socket read timeout")
+        logging.getLogger("drivers.xarm.sdk").debug("a debug line")
+        err = capsys.readouterr().err
+        assert "ERROR drivers.xarm.sdk: [report-socket] socket read timeout" in err and "a debug line" not in err
+        text = log_file.read_text()
+        assert "socket read timeout" in text and "a debug line" in text
+    finally:
+        configure()                                   # back to no handlers of ours
+    logging.getLogger("drivers.xarm.sdk").error("after")
+    assert capsys.readouterr().err == "" and "after" not in log_file.read_text()
