@@ -8,6 +8,7 @@ import importlib
 import sys
 
 from rig.errors import UserError, os_error_line
+from rig.log_setup import configure as configure_logging
 
 # Order is the order `rig --help` lists them.
 COMMAND_MODULES = [
@@ -35,6 +36,9 @@ COMMAND_MODULES = [
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rig", description="Visuo-tactile grasp data collection and live slip "
                                      "detection (xArm 7 + RealSense D455 + XELA uSkin).")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="log to stderr (-v info, -vv debug), the device SDKs' messages included")
+    parser.add_argument("--log-file", metavar="PATH", help="write the debug log to PATH")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:
@@ -55,6 +59,7 @@ def expected_errors() -> tuple[type[BaseException], ...]:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    configure_logging(args.verbose, args.log_file)
     try:
         return int(args.handler(args) or 0)
     except KeyboardInterrupt:
