@@ -14,6 +14,12 @@ initialised (and the backbones random too): the timings are real, the p(slip) va
 report says so. With --model RUN the run's own backbone is benchmarked.
 
 Timings use the simulated rig at real-time speed, since latency is only meaningful against a real-time feed.
+
+Against the machine's floor: at start the bench measures the fp32 GEMM rate on 1 thread and on the monitor's
+threads (rig.machine_floor) and prints, beside each row, the backbone's floor (its GFLOP per frame at that
+rate); then, with the simulated rig closed, every installed engine runs the backbone alone, side by side
+(rig.bench_engines), with each one's distance from the floor and from eager fp32. The load average goes into
+the report: on a shared machine every figure, the floor included, is of that moment.
 """
 from __future__ import annotations
 
@@ -30,9 +36,12 @@ from pathlib import Path
 
 import numpy as np
 
+from rig.compute_device import add_device_arg
+
 BENCH_BACKBONES = ("resnet18", "resnet34")
 BENCH_IMAGE_SIZES = ("224x224", "128x96")    # the paper's input, and the 4:3 quarter that a CPU keeps up with
 BENCH_MODES = ("fp32", "fastest")
+ENGINES = ("torch", "onnxruntime", "openvino", "inductor")   # the side-by-side table's (rig.bench_engines)
 DOC_PATH = Path(__file__).resolve().parent.parent / "docs" / "BENCHMARKS.md"
 SECTION_START = "<!-- bench monitor: start -->"
 SECTION_END = "<!-- bench monitor: end -->"
@@ -54,6 +63,7 @@ class BenchRow:
     own_latency_ms: list = field(default_factory=list)    # hand-off to the monitor -> decision
     compute_ms: list = field(default_factory=list)
     trials: int = 0
+    floor_ms: tuple = ()          # the backbone's arithmetic floor: (threads, ms) at the GEMM rates measured
     slip_delays_frames: list = field(default_factory=list)   # simulator slip onset -> first slip decision
     slipping_trials: int = 0
     missed_slips: int = 0
@@ -102,7 +112,7 @@ def _widths(spec, cfg: dict) -> list[float]:
 
 def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, threads: int | None,
                label: str, keep_frames: bool = False, isolation: str = "process",
-               source=None) -> tuple[BenchRow, list]:
+               source=None, device: str = "cpu") -> tuple[BenchRow, list]:
     """Grasp-lift trials for `seconds` of recording with the monitor attached; returns the row and, with
     keep_frames, the committed trial folders (for the accuracy replay). `source`: how the monitor builds the
     same parts as `parts`, here or in its own process (a run folder or a factory; rig.monitor.process)."""
@@ -117,7 +127,7 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
         def place_object(self, object, trial_label):
             rig.sim.world.place_object()
 
-    monitor = open_monitor(source, isolation, mode=mode, threads=threads)
+    monitor = open_monitor(source, isolation, mode=mode, threads=threads, device=device)
     worker = MonitorWorker(monitor, clock=rig.devices.clock, on_failure="stop")
     reflex = SlipReflex(worker, on_slip="log")
     hooks = combine(_Place(), reflex)
@@ -202,8 +212,8 @@ def replay_agreement(parts, trial_dirs: list, threads: int | None, max_frames: i
 def format_table(rows: list[BenchRow]) -> list[str]:
     head = ("| backbone | input | mode | backend chosen | runs in | latency p50 ms | p95 ms | max ms | "
             "monitor's own p95 ms | compute p50 ms | rate Hz | frames | skipped | recording lost | trials | "
-            "slip delay median (frames) | missed / false slips |")
-    lines = [head, "|" + "---|" * 17]
+            "slip delay median (frames) | missed / false slips | backbone floor ms |")
+    lines = [head, "|" + "---|" * 18]
     for r in rows:
         where = "own process" if r.isolation == "process" else "recorder's process"
         lines.append(f"| {r.backbone} | {r.image_size} | {r.mode} | {r.backend} | {where} | "
@@ -211,8 +221,13 @@ def format_table(rows: list[BenchRow]) -> list[str]:
                      f"{max(r.latency_ms) if r.latency_ms else float('nan'):.1f} | {r.pct(r.own_latency_ms, 95):.1f} | "
                      f"{r.pct(r.compute_ms, 50):.1f} | {r.rate_hz:.1f} | {r.frames_recorded} | {r.skipped} | "
                      f"{r.recording_dropped} | {r.trials} | {r.pct(r.slip_delays_frames, 50):.1f} | "
-                     f"{r.missed_slips}/{r.slipping_trials} / {r.false_slips}/{r.stable_trials} |")
+                     f"{r.missed_slips}/{r.slipping_trials} / {r.false_slips}/{r.stable_trials} | "
+                     f"{_floor_text(r.floor_ms)} |")
     return lines
+
+
+def _floor_text(floor) -> str:
+    return " / ".join(f"{ms:.1f} ({t} thr)" for t, ms in floor) if floor else "-"
 
 
 def write_section(start: str, end: str, lines: list[str], path: Path = DOC_PATH) -> Path:
@@ -238,8 +253,12 @@ def write_doc(lines: list[str], path: Path = DOC_PATH) -> Path:
 def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | None = None,
               config: str | None = None, backbones=BENCH_BACKBONES, modes=BENCH_MODES, doc: Path | None = DOC_PATH,
               out=None, isolations=("process",), object_name: str | None = None,
-              image_sizes=BENCH_IMAGE_SIZES) -> list[BenchRow]:
+              image_sizes=BENCH_IMAGE_SIZES, engines=ENGINES, floor_seconds: float = 3.0,
+              engine_reps: int = 15, device: str = "cpu") -> list[BenchRow]:
     import torch
+
+    from rig.bench_engines import format_engine_table, measure_engines, winners
+    from rig.machine_floor import backbone_gflop, gemm_rate, load_average
 
     from rig.build import build_rig
     from rig.config import load_config
@@ -264,6 +283,11 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
                       "p(slip) values and the accuracy comparison are not meaningful")
     rows: list[BenchRow] = []
     agreement = {}
+    load_before = load_average()
+    print("bench monitor: the machine's fp32 GEMM rate ...", file=out, flush=True)
+    rates = {t: gemm_rate(t, floor_seconds) for t in sorted({1, monitor_threads})}
+    gflop = {bb: backbone_gflop(p.backbone, *_input_size(p)) for bb, p in parts_by_config.items()
+             if p.backbone is not None}
     scratch = Path(tempfile.mkdtemp(prefix="rig-bench-monitor-"))
     t0 = time.monotonic()
     kept: dict[str, list] = {}
@@ -285,8 +309,11 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
                               flush=True)
                         row, trials = run_config(rig, cfg, parts, mode, seconds, scratch, monitor_threads,
                                                  f"{bb}-{mode}-{isolation}", isolation=isolation, source=sources[bb],
+                                                 device=device,
                                                  keep_frames=(mode == modes[0] and isolation == isolations[0]))
                         kept.setdefault(bb, []).extend(trials)
+                        if bb in gflop:
+                            row.floor_ms = tuple((t, r.floor_ms(gflop[bb])) for t, r in rates.items())
                         rows.append(row)
         # The replay runs with the simulated rig closed: it measures agreement, not speed.
         if "fastest" in modes and "fp32" in modes:
@@ -294,11 +321,22 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
                 if trials:
                     print(f"bench monitor: {bb}: fastest vs fp32 on the recorded frames ...", file=out, flush=True)
                     agreement[bb] = replay_agreement(parts_by_config[bb], trials, monitor_threads)
+        engine_rows = []
+        if engines:
+            for bb, p in parts_by_config.items():
+                if p.backbone is not None:
+                    w, h = _input_size(p)
+                    engine_rows += measure_engines(f"{p.backbone.name}@{w}x{h}", p.backbone, w, h, rates,
+                                                   reps=engine_reps, engines=engines, out=out)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     lines = ["#### Output of `rig bench monitor`", "",
              f"Machine: {cpu_model()}, {os.cpu_count()} cores; torch {torch.__version__}, "
-             f"monitor threads {monitor_threads}; native bf16: {_bf16()}.",
+             f"monitor threads {monitor_threads}, monitor device {device}; native bf16: {_bf16()}. Load average (1 / 5 / 15 min) at the "
+             f"start {load_before}, at the end {load_average()}.",
+             "fp32 GEMM rate (torch.matmul, best product of " + ", ".join(
+                 f"{r.products} on {t} thread(s): {r.gflops:.1f} GFLOP/s" for t, r in rates.items())
+             + "); a backbone's floor = its GFLOP per frame at that rate.",
              f"Model: {model_note}.",
              f"Simulated rig at real-time speed, object {object_used}, camera {cfg['camera']['fps']} Hz, "
              f"grasp-lift trials recorded to "
@@ -313,6 +351,10 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
             lines.append(f"| {bb} | {a['fast_backend']} | {a['frames']} | {a['max_dp']:.2e} | {a['mean_dp']:.2e} | "
                          f"{a['decisions_differ_pct']:.2f} |")
         lines.append("")
+    if engine_rows:
+        lines += ["The backbone alone, every engine installed, side by side (no simulator; the variants take turns "
+                  f"frame by frame, {engine_reps} frames each; max abs diff: features against eager fp32 on a fresh "
+                  "random input):", "", *format_engine_table(engine_rows), "", *winners(engine_rows), ""]
     lines += ["Latency: camera frame's host time to the decision, on the rig clock; the monitor's own: from the "
               "recorder handing the frame over to the decision (the rest is the driver's crop and resize and the "
               "recorder's hand-off, paid with or without a monitor). Skipped: frames the monitor "
@@ -324,6 +366,12 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
         write_doc(lines, doc)
         print(f"written to {doc}", file=out)
     return rows
+
+
+def _input_size(parts) -> tuple[int, int]:
+    """The backbone's input (width, height) of a configuration's preprocessing."""
+    from rig.models.backbones import DEFAULT_IMAGE_SIZE, resize_of
+    return tuple(resize_of(parts.preprocess) or DEFAULT_IMAGE_SIZE)
 
 
 def _bf16() -> str:
@@ -348,7 +396,11 @@ def register_bench(sub) -> None:
                    help="backbone input sizes without --model, one row set each (default 224x224,128x96); "
                         "a trained run uses its own")
     p.add_argument("--object", default=None, help="simulated catalog object to grasp (default: the first)")
+    p.add_argument("--engines", default=",".join(ENGINES), metavar="NAME,...",
+                   help="engines of the side-by-side backbone table (default all: " + ",".join(ENGINES)
+                        + "; 'none' skips it)")
     p.add_argument("--no-doc", action="store_true", help="do not write docs/BENCHMARKS.md")
+    add_device_arg(p, what="the monitor computes (the engine table and the replay stay on the CPU)")
     p.set_defaults(handler=_handler)
 
 
@@ -368,7 +420,11 @@ def _handler(args: argparse.Namespace) -> int:
         raise UserError(f"--image-sizes: {exc}") from None
     if not sizes:
         raise UserError("--image-sizes: give at least one WIDTHxHEIGHT")
+    engines = () if args.engines.strip() == "none" else tuple(e.strip() for e in args.engines.split(",") if e.strip())
+    bad = sorted(set(engines) - set(ENGINES))
+    if bad:
+        raise UserError(f"--engines: unknown {', '.join(bad)} ({', '.join(ENGINES)} or none)")
     run_bench(seconds=args.seconds, model=args.model, threads=args.threads, config=args.config,
               doc=None if args.no_doc else DOC_PATH, isolations=isolations, backbones=backbones,
-              object_name=args.object, image_sizes=sizes)
+              object_name=args.object, image_sizes=sizes, engines=engines, device=args.device)
     return 0

@@ -41,6 +41,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from rig.compute_device import DEFAULT_DEVICE, pick_device
 from rig.datasets import Dataset, load_dataset, tactile_handler, trial_frames
 from rig.errors import UserError
 
@@ -76,7 +77,7 @@ class TrainConfig:
     class_weights: bool = False          # cross-entropy weighted by the inverse class frequency of train
     weight_decay: float = 0.0
     resume: bool = False
-    device: str = "auto"                 # auto, cpu, cuda
+    device: str = DEFAULT_DEVICE         # cpu, cuda, auto (rig.compute_device)
     progress: bool = True
     feature_batch: int = 32
     threads: int = 1                     # CPU threads of the training loop (the small heads gain nothing from
@@ -106,23 +107,12 @@ class Dist:
             dist.destroy_process_group()
 
 
-def pick_device(device: str = "auto") -> torch.device:
-    """auto: the first CUDA GPU when torch sees one, else the CPU."""
-    if device == "cuda" and not torch.cuda.is_available():
-        raise UserError("--device cuda: no CUDA GPU is visible to torch (use --device cpu)")
-    if device == "cpu" or not torch.cuda.is_available():
-        return torch.device("cpu")
-    return torch.device("cuda:0")
-
-
-def setup_distributed(device: str = "auto") -> Dist:
+def setup_distributed(device: str = DEFAULT_DEVICE) -> Dist:
     """Join torchrun's process group when WORLD_SIZE > 1 (gloo on CPU, nccl on CUDA); pick this rank's device."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     local = int(os.environ.get("LOCAL_RANK", "0"))
-    use_cuda = torch.cuda.is_available() if device == "auto" else device == "cuda"
-    if device == "cuda" and not torch.cuda.is_available():
-        raise UserError("--device cuda: no CUDA GPU is visible to torch (use --device cpu)")
-    dev = torch.device(f"cuda:{local % max(1, torch.cuda.device_count())}") if use_cuda else torch.device("cpu")
+    dev = pick_device(device, local)
+    use_cuda = dev.type == "cuda"
     if use_cuda:
         torch.cuda.set_device(dev)
     ctx = Dist(device=dev, local_rank=local)

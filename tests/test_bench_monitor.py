@@ -1,5 +1,6 @@
 """`rig bench monitor` end to end, at its smallest: one short row per mode beside the simulated rig recording,
-the fastest-vs-fp32 replay, and its section of a BENCHMARKS.md that keeps every other section."""
+the backbone's floor beside each row, the fastest-vs-fp32 replay, the engine table (torch's variants only, to
+stay fast), and its section of a BENCHMARKS.md that keeps every other section."""
 import io
 import math
 
@@ -11,16 +12,20 @@ def test_bench_monitor_measures_both_modes_and_rewrites_only_its_own_section(tmp
     doc.write_text(f"# Benchmarks\n\n<!-- other -->\nkept\n<!-- /other -->\n\n{SECTION_START}\nstale\n{SECTION_END}\n")
     out = io.StringIO()
     rows = run_bench(seconds=1.0, threads=1, backbones=("resnet18",), image_sizes=("64x48",), doc=doc, out=out,
-                     isolations=("thread",))
+                     isolations=("thread",), engines=("torch",), floor_seconds=0.2, engine_reps=3)
     assert [(r.backbone, r.image_size, r.mode) for r in rows] == [("resnet18", "64x48", "fp32"),
                                                                   ("resnet18", "64x48", "fastest")]
     for r in rows:
         assert r.trials >= 1 and r.frames_recorded > 0 and r.recording_dropped == 0
         assert 0 < r.frames_monitored <= r.frames_recorded and r.skipped <= r.frames_recorded
         assert r.seconds >= 1.0 and r.rate_hz > 0
-        assert len(r.latency_ms) == r.frames_monitored and min(r.latency_ms) > 0
+        # >= 0, not > 0: on an overloaded machine simulated time waits for a lagging reader, so a decision can
+        # come within the same simulated instant as its frame
+        assert len(r.latency_ms) == r.frames_monitored and min(r.latency_ms) >= 0
         assert all(0 <= own <= lat + 1e-9 for own, lat in zip(r.own_latency_ms, r.latency_ms))
         assert r.slipping_trials + r.stable_trials == r.trials
+        (threads, floor_ms), = r.floor_ms                # one thread: one floor, 0.24 GFLOP at the GEMM rate
+        assert threads == 1 and 0.05 < floor_ms < 100
     assert rows[0].backend.startswith("eager fp32") and "heads eager" in rows[0].backend
     text = doc.read_text()
     assert "<!-- other -->\nkept\n<!-- /other -->" in text and "stale" not in text
@@ -28,6 +33,12 @@ def test_bench_monitor_measures_both_modes_and_rewrites_only_its_own_section(tmp
     section = text.split(SECTION_START)[1].split(SECTION_END)[0]
     table = [line for line in section.splitlines() if line.startswith("| resnet18 | 64x48 |")]
     assert len(table) == 2 and "| fp32 |" in table[0] and "| fastest |" in table[1]
+    assert all(line.rstrip(" |").endswith("(1 thr)") for line in table)      # the floor beside every row
+    assert "GFLOP/s" in section and "Load average" in section
+    engines = [line.split("|") for line in section.splitlines() if line.startswith("| resnet18@64x48 | 0.2")]
+    assert [(e[3].strip(), int(e[5])) for e in engines] == [("torch eager", 1), ("torch jit", 1)]
+    assert all(float(e[10]) <= 1e-4 and float(e[9]) > 0 for e in engines)   # diff vs eager, median / floor
+    assert "fastest torch" in section
     replay = [line for line in section.splitlines() if line.startswith("| resnet18@64x48 |")]
     assert len(replay) == 1
     max_dp = float(replay[0].split("|")[4])

@@ -1,4 +1,6 @@
 """The ONNX Runtime candidate of the monitor's fastest mode gives the eager backbone's features."""
+import importlib.util
+
 import numpy as np
 import torch
 
@@ -22,9 +24,10 @@ def test_onnx_runner_matches_eager_fp32_on_new_frames():
     assert float((out - ref).abs().max()) < 1e-4
 
 
-def test_fastest_mode_offers_onnx_runtime():
+def test_fastest_mode_offers_onnx_runtime_and_openvino_where_installed():
     bb = build_backbone("resnet18", None)
     example = imagenet_preprocess(np.zeros((1, 240, 320, 3), dtype=np.uint8))
     names = [name for name, _ in _runner_candidates(bb, example, "fastest")]
     assert "onnxruntime fp32" in names and names[0] == "eager fp32"
+    assert ("openvino fp32" in names) == (importlib.util.find_spec("openvino") is not None)
     assert [name for name, _ in _runner_candidates(bb, example, "fp32")] == ["eager fp32"]

@@ -11,6 +11,7 @@ from rig.app_hooks import rig_hooks
 from rig.commands.acquire_common import ProgressBar, check_data_dir, resolve_object
 from rig.commands.common import add_rig_args, load_cfg_from_args, sim_speed_from_args
 from rig.commands.view_args import add_view_args, open_view
+from rig.compute_device import add_device_arg
 from rig.errors import UserError
 
 
@@ -40,6 +41,7 @@ def register(sub) -> None:
                    help="consecutive frames at or above the threshold before a slip decision (default 1)")
     m.add_argument("--monitor-threads", type=int, default=None,
                    help="torch / ONNX Runtime threads of the monitor (default: torch's choice)")
+    add_device_arg(m, "--monitor-device", what="the monitor's model computes")
     add_view_args(p)
     p.set_defaults(handler=run)
 
@@ -70,6 +72,7 @@ def _slip_reflex(args, clock):
     from rig.monitor.reflex import SlipReflex
     worker = MonitorWorker(args.monitor, clock=clock, on_failure=args.monitor_failure, mode=args.monitor_mode,
                            isolation=args.monitor_isolation, threads=args.monitor_threads,
+                           device=args.monitor_device,
                            threshold=args.monitor_threshold, confirm=args.monitor_confirm)
     return SlipReflex(worker, on_slip=args.on_slip, regrasp_step_mm=args.regrasp_step_mm,
                       max_regrasps=args.max_regrasps)

@@ -5,6 +5,7 @@ import argparse
 
 from rig.commands.common import add_rig_args, load_cfg_from_args, resolve_object_spec, sim_speed_from_args
 from rig.commands.view_args import add_view_args, open_view
+from rig.compute_device import add_device_arg
 from rig.errors import UserError
 
 
@@ -19,6 +20,7 @@ def register(sub) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     p.add_argument("--isolation", choices=("process", "thread"), default="process",
                    help="run the model in its own process (default) or in a thread beside the rig's")
+    add_device_arg(p, what="the model computes")
     p.add_argument("--threshold", type=float, default=None, help="p(slip) threshold (default: the run's, or 0.5)")
     p.add_argument("--confirm", type=int, default=1, help="consecutive frames above the threshold for a decision")
     p.add_argument("--backbone-weights", default=None, help="override the backbone weights file the run names")
@@ -36,7 +38,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--seconds must be > 0")
     cfg = load_cfg_from_args(args)
     monitor = open_monitor(args.model, args.isolation, mode=args.mode, threads=args.threads,
-                           threshold=args.threshold, confirm=args.confirm, backbone_weights=args.backbone_weights)
+                           threshold=args.threshold, confirm=args.confirm, backbone_weights=args.backbone_weights,
+                           device=args.device)
     if monitor.pretrained is False:
         print("note: the run's backbone is randomly initialised: p(slip) reflects no ImageNet features")
     video = MonitorVideo(args.video, cfg["camera"]["fps"], monitor.threshold) if args.video else None

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 
+from rig.compute_device import add_device_arg
 from rig.errors import UserError
 
 
@@ -45,15 +46,17 @@ def register(sub) -> None:
                         "--no-relative gives the paper's inputs)")
     p.add_argument("--weight-decay", type=float, default=0.0)
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last epoch")
-    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    add_device_arg(p, what="training and the feature cache compute")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(handler=_train)
 
 
 def _train(args: argparse.Namespace) -> int:
+    from rig.compute_device import pick_device
     from rig.train import TrainConfig, train
     if args.batch_size < 1 or (args.epochs is not None and args.epochs < 1):
         raise UserError("--batch-size and --epochs must be at least 1")
+    pick_device(args.device)                 # a GPU asked for and not there: said before anything is read
     given = {"epochs": args.epochs, "lr": args.lr}
     cfg = TrainConfig(dataset=args.dataset, out=args.out, model=args.model, modality=args.modality,
                       backbone=args.backbone, backbone_weights=args.backbone_weights,

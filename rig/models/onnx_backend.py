@@ -15,13 +15,13 @@ import torch
 MAX_ABS_DIFF = 1e-3        # features further than this from eager fp32 are refused
 
 
-def onnx_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: int | None = None) -> Callable | None:
-    """fn(x: (N,3,H,W) float tensor) -> (N, D) float32 tensor, or None when ONNX Runtime is unavailable or
-    disagrees with PyTorch."""
-    try:
-        import onnxruntime as ort
-    except ImportError:
-        return None
+OPT_LEVELS = ("basic", "extended", "all")   # ONNX Runtime's graph optimisation levels ("all" adds its layout
+                                           # transforms, the NCHWc convolutions among them: the default)
+
+
+def export_onnx(backbone: torch.nn.Module, example: torch.Tensor) -> bytes | None:
+    """The backbone as an ONNX graph (any batch size), or None (with the reason) when it does not export. One
+    export serves ONNX Runtime and OpenVINO alike (rig.models.openvino_backend reads the same graph)."""
     buf = io.BytesIO()
     try:
         with torch.no_grad(), warnings.catch_warnings():
@@ -29,17 +29,35 @@ def onnx_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: int |
             torch.onnx.export(backbone, (example,), buf, input_names=["x"], output_names=["f"], dynamo=False,
                               opset_version=17, dynamic_axes={"x": {0: "n"}, "f": {0: "n"}})
     except Exception as err:           # no onnx package, or an operator the exporter does not know
-        warnings.warn(f"ONNX export of the backbone failed ({type(err).__name__}: {err}); not using ONNX Runtime",
-                      RuntimeWarning, stacklevel=2)
+        warnings.warn(f"ONNX export of the backbone failed ({type(err).__name__}: {err}); not using ONNX Runtime "
+                      f"or OpenVINO", RuntimeWarning, stacklevel=2)
+        return None
+    return buf.getvalue()
+
+
+def onnx_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: int | None = None,
+                level: str = "all", spinning: bool = False, graph: bytes | None = None) -> Callable | None:
+    """fn(x: (N,3,H,W) float tensor) -> (N, D) float32 tensor, or None when ONNX Runtime is unavailable or
+    disagrees with PyTorch. `level` and `spinning` are the options `rig bench monitor` compares; the defaults
+    are what the project runs. `graph`: the backbone's export_onnx, when the caller has it already."""
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        return None
+    graph = graph if graph is not None else export_onnx(backbone, example)
+    if graph is None:
         return None
     opts = ort.SessionOptions()
+    opts.graph_optimization_level = {"basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+                                     "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
+                                     "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL}[level]
     opts.intra_op_num_threads = int(threads or torch.get_num_threads())
     opts.inter_op_num_threads = 1
     # Idle worker threads sleep instead of spinning: beside a recorder (or a simulator) a spinning thread steals
     # the core the other worker needs. Measured, ResNet18 128x96 with 2 threads beside the simulated rig: p50
     # 21.0 -> 18.0 ms, p95 30.2 -> 22.6 ms; on a quiet machine no different (11.0 vs 11.3 ms).
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
+    sess = ort.InferenceSession(graph, opts, providers=["CPUExecutionProvider"])
 
     def run(x: torch.Tensor) -> torch.Tensor:
         out = sess.run(None, {"x": np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)})[0]

@@ -20,10 +20,13 @@ jit-frozen, which "fastest" also measures):
 - "bf16": channels_last + CPU autocast to bfloat16; on a CPU without native bf16 (no AVX512-BF16/AMX) it
   falls back to channels_last fp32 with a warning, since emulated bf16 is several times slower than fp32.
 - "fastest": measures, at start-up, each variant the CPU offers (eager, channels_last, channels_last +
-  torch.jit trace + freeze, bf16 autocast where native, ONNX Runtime where installed) on a few frames and
-  keeps the fastest;
+  torch.jit trace + freeze, bf16 autocast where native, ONNX Runtime and OpenVINO where installed) on a few
+  frames and keeps the fastest (torch.compile/inductor is measured by `rig bench monitor` but is no candidate:
+  its compile takes tens of seconds at every start);
   `StreamingMonitor.speed_table` holds the measurements and `backend` names the choice.
-`threads` sets torch.set_num_threads (process-wide) when given.
+`threads` sets torch.set_num_threads (process-wide) when given. `device` (rig.compute_device: cpu, the default,
+cuda or auto) is where the backbone and the heads compute; on a GPU the backbone runs eagerly in fp32 (TF32 off),
+since ONNX Runtime and OpenVINO are CPU engines here, and every mode keeps that one runner.
 
 The MonitorWorker runs a StreamingMonitor beside acquisition: see its docstring.
 """
@@ -44,6 +47,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from rig.compute_device import DEFAULT_DEVICE, pick_device
 from rig.datasets import SLIP_CLASS
 from rig.errors import UserError
 
@@ -215,11 +219,15 @@ def _channels_last(module: nn.Module) -> nn.Module:
 
 
 def _runner_candidates(backbone: nn.Module, example: torch.Tensor, mode: str) -> list[tuple[str, Callable]]:
-    """(name, fn(x) -> (N, D) float32) variants to try for `mode`."""
+    """(name, fn(x) -> (N, D) float32) variants to try for `mode`; on a GPU (the example's device) the eager
+    module only."""
     native = bf16_native()
 
     def eager(m):
         return lambda x: m(x).float()
+
+    if example.device.type != "cpu":
+        return [(f"eager fp32 ({example.device.type})", eager(backbone))]
 
     def cl(m):
         return lambda x: m(x.contiguous(memory_format=torch.channels_last)).float()
@@ -252,10 +260,14 @@ def _runner_candidates(backbone: nn.Module, example: torch.Tensor, mode: str) ->
                       RuntimeWarning, stacklevel=3)
     if native:
         cands.append(("channels_last bf16-autocast", bf16(clm)))
-    from rig.models.onnx_backend import onnx_runner
-    onnx = onnx_runner(backbone, example)
-    if onnx is not None:
-        cands.append(("onnxruntime fp32", onnx))
+    from rig.models.onnx_backend import export_onnx, onnx_runner
+    from rig.models.openvino_backend import openvino_runner
+    graph = export_onnx(backbone, example)          # one export for both engines
+    if graph is not None:
+        for name, make in (("onnxruntime fp32", onnx_runner), ("openvino fp32", openvino_runner)):
+            run = make(backbone, example, graph=graph)
+            if run is not None:
+                cands.append((name, run))
     return cands
 
 
@@ -337,13 +349,17 @@ class StreamingMonitor:
 
     def __init__(self, source, mode: str = "fp32", threads: int | None = None, threshold: float | None = None,
                  confirm: int = 1, warmup: str = "none", seq_len: int | None = None,
-                 backbone_weights: str | None = None):
+                 backbone_weights: str | None = None, device: str = DEFAULT_DEVICE):
         if mode not in MODES:
             raise MonitorError(f"monitor mode {mode!r}: choose one of {', '.join(MODES)}")
         if warmup not in WARMUPS:
             raise MonitorError(f"monitor warm-up {warmup!r}: choose one of {', '.join(WARMUPS)}")
         if int(confirm) < 1:
             raise MonitorError(f"--confirm {confirm}: need at least 1 frame")
+        try:
+            self.device = pick_device(device)
+        except UserError as err:
+            raise MonitorError(str(err)) from None
         if callable(source):
             source = source()                    # a factory of MonitorParts (what a monitor process is sent)
         if isinstance(source, MonitorParts):
@@ -353,7 +369,7 @@ class StreamingMonitor:
         else:
             parts = load_run(source, backbone_weights=backbone_weights)
         self.parts = parts
-        self.model = parts.model.eval()
+        self.model = parts.model.eval().to(self.device)
         self.spec = dict(parts.spec)
         self.uses_visual = self.spec.get("modality", "both") in ("visual", "both")
         self.uses_tactile = self.spec.get("modality", "both") in ("tactile", "both")
@@ -385,9 +401,9 @@ class StreamingMonitor:
         self._run_backbone: Callable | None = None
         if self.uses_visual:
             self._prepare_backbone()
-            if self.backend.startswith("onnxruntime"):
-                # ONNX Runtime keeps its own `threads` workers for the backbone; torch is left the small heads,
-                # which gain nothing from a second thread and, beside a busy recorder, lose to its spin-waits
+            if self.backend.startswith(("onnxruntime", "openvino")):
+                # ONNX Runtime or OpenVINO keeps its own `threads` workers for the backbone; torch is left the small
+                # heads, which gain nothing from a second thread and, beside a busy recorder, lose to its spin-waits
                 # (measured: heads p95 4.6 -> 57 ms with 2 torch threads while the other core was busy)
                 torch.set_num_threads(1)
         self._prepare_heads()
@@ -400,10 +416,10 @@ class StreamingMonitor:
     # ------------------------------------------------------------------------------------------ set-up
     def _prepare_backbone(self) -> None:
         from rig.models.backbones import resize_of
-        example = self.parts.preprocess(np.zeros((1, 240, 320, 3), dtype=np.uint8))
+        example = self.parts.preprocess(np.zeros((1, 240, 320, 3), dtype=np.uint8)).to(self.device)
         self.image_size = (int(example.shape[-1]), int(example.shape[-2]))
         self.frame_resize = resize_of(self.parts.preprocess)
-        cands = _runner_candidates(self.parts.backbone.eval(), example, self.mode)
+        cands = _runner_candidates(self.parts.backbone.eval().to(self.device), example, self.mode)
         if len(cands) == 1:
             self.backend, self._run_backbone = cands[0]
             return
@@ -416,9 +432,10 @@ class StreamingMonitor:
         gen = torch.Generator().manual_seed(0)
         vis = tac = None
         if self.uses_visual:
-            vis = torch.randn(1, self.seq_len, int(self.spec["visual_dim"]), generator=gen)
+            vis = torch.randn(1, self.seq_len, int(self.spec["visual_dim"]), generator=gen).to(self.device)
         if self.uses_tactile:
-            tac = torch.randn(1, self.seq_len, int(self.spec.get("n_sensors", 2)), 3, 4, 4, generator=gen)
+            tac = torch.randn(1, self.seq_len, int(self.spec.get("n_sensors", 2)), 3, 4, 4,
+                              generator=gen).to(self.device)
         cands = _head_candidates(self.model, (vis, tac), self.mode)
         if len(cands) > 1:
             timed = [(name, fn, _time_runner(lambda xs, fn=fn: fn(*xs), (vis, tac))) for name, fn in cands]
@@ -438,8 +455,9 @@ class StreamingMonitor:
         bb = getattr(self.parts.backbone, "name", type(self.parts.backbone).__name__) if self.uses_visual else "-"
         if self.image_size is not None:
             bb += f" at {self.image_size[0]}x{self.image_size[1]}"
+        where = "" if self.device.type == "cpu" else f" on {self.device}"
         return (f"{self.spec.get('arch')}/{self.spec.get('modality')} T={self.seq_len} backbone {bb} "
-                f"[{self.backend}], heads [{self.head_backend}], {self.threads} thread(s), "
+                f"[{self.backend}], heads [{self.head_backend}]{where}, {self.threads} thread(s), "
                 f"slip if p>={self.threshold:g} x{self.confirm}")
 
     # ----------------------------------------------------------------------------------------- per frame
@@ -460,13 +478,14 @@ class StreamingMonitor:
         if self.uses_visual:
             if image is None:
                 raise ValueError("this model needs the camera image of every frame")
-            x = self.parts.preprocess(np.asarray(image)[None])
+            x = self.parts.preprocess(np.asarray(image)[None]).to(self.device)
             with torch.no_grad():
                 vis = self._run_backbone(x)[0].detach().float()
         if self.uses_tactile:
             if tactile_raw is None:
                 raise ValueError("this model needs the tactile reading of every frame")
-            tac = torch.from_numpy(np.ascontiguousarray(self.parts.tactile_encoder(tactile_raw), dtype=np.float32))
+            tac = torch.from_numpy(np.ascontiguousarray(self.parts.tactile_encoder(tactile_raw),
+                                                        dtype=np.float32)).to(self.device)
         return vis, tac
 
     def _append(self, vis, tac) -> None:

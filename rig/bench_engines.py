@@ -1,0 +1,159 @@
+"""The backbone engines side by side, against the machine's floor: part of `rig bench monitor`.
+
+For each backbone and input size, every engine variant that is installed (eager PyTorch, channels_last +
+jit-frozen, ONNX Runtime at each graph optimisation level and with its idle workers spinning or sleeping,
+OpenVINO's CPU plugin with the LATENCY or THROUGHPUT hint and with or without thread pinning, torch.compile's
+inductor with freezing) runs one frame at a time on 1 thread and on N threads. The variants take turns frame
+by frame, so on a shared machine every variant sees the same load; reported: median and best milliseconds, the
+median over the floor (rig.machine_floor: the frame's GFLOP at the fp32 GEMM rate measured in the same run),
+the largest feature difference from eager fp32 on a fresh random input, and the set-up time (export, convert,
+compile). No simulator runs beside it: this is the engine alone.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+from rig.bench_monitor import ENGINES
+
+
+@dataclass
+class EngineRow:
+    config: str                 # backbone@WxH
+    engine: str
+    options: str
+    threads: int
+    gflop: float
+    floor_ms: float
+    setup_s: float
+    max_diff: float = float("nan")
+    times_ms: list | None = None
+    export_s: float = 0.0       # the ONNX export that ONNX Runtime and OpenVINO read, made once per backbone
+
+    @property
+    def median_ms(self) -> float:
+        return float(np.median(self.times_ms)) if self.times_ms else float("nan")
+
+    @property
+    def best_ms(self) -> float:
+        return float(min(self.times_ms)) if self.times_ms else float("nan")
+
+
+def _variants(backbone, example: torch.Tensor, threads: int, engines,
+              graph: bytes | None) -> list[tuple[str, str, Callable, float]]:
+    """(engine, options, fn, set-up seconds) for every variant of `engines` that builds here; `graph`: the
+    backbone's ONNX export, which ONNX Runtime and OpenVINO both read."""
+    from rig.monitor.engine import _channels_last
+    out = []
+
+    def add(engine, options, make):
+        t0 = time.perf_counter()
+        fn = make()
+        if fn is not None:
+            out.append((engine, options, fn, time.perf_counter() - t0))
+
+    if "torch" in engines:
+        add("torch eager", "fp32", lambda: (lambda x: backbone(x).float()))
+
+        def frozen():
+            clm = _channels_last(backbone)
+            xs = example.contiguous(memory_format=torch.channels_last)
+            with torch.no_grad():
+                f = torch.jit.freeze(torch.jit.trace(clm, xs, check_trace=False))
+            return lambda x: f(x.contiguous(memory_format=torch.channels_last)).float()
+        add("torch jit", "channels_last, frozen", frozen)
+    if "onnxruntime" in engines and graph is not None:
+        from rig.models.onnx_backend import OPT_LEVELS, onnx_runner
+        for level in OPT_LEVELS:
+            add("onnxruntime", f"opt {level}, workers sleep", lambda level=level: onnx_runner(
+                backbone, example, threads=threads, level=level, graph=graph))
+        add("onnxruntime", "opt all, workers spin", lambda: onnx_runner(backbone, example, threads=threads,
+                                                                         spinning=True, graph=graph))
+    if "openvino" in engines and graph is not None:
+        from rig.models.openvino_backend import openvino_runner
+        for hint, pin in (("LATENCY", False), ("LATENCY", True), ("THROUGHPUT", False)):
+            add("openvino", f"{hint.lower()}, {'pinned' if pin else 'not pinned'}",
+                lambda hint=hint, pin=pin: openvino_runner(backbone, example, threads=threads, hint=hint,
+                                                           pinning=pin, graph=graph))
+    if "inductor" in engines and threads == 1:      # compiled per thread count: once, for the 1-thread floor
+        from rig.models.inductor_backend import inductor_runner
+        add("torch inductor", "freezing", lambda: inductor_runner(backbone, example))
+    return out
+
+
+def measure_engines(label: str, backbone, width: int, height: int, rates: dict, reps: int = 15,
+                    engines=ENGINES, out=None) -> list[EngineRow]:
+    """Rows for one backbone at width x height, for each thread count in `rates` (threads -> GemmRate)."""
+    from rig.machine_floor import backbone_gflop
+    from rig.models.onnx_backend import export_onnx
+    backbone = backbone.eval()
+    gflop = backbone_gflop(backbone, width, height)
+    gen = torch.Generator().manual_seed(0)
+    example = torch.randn(1, 3, height, width, generator=gen)
+    probe = torch.randn(1, 3, height, width, generator=gen)
+    with torch.no_grad():
+        ref = backbone(probe).float()
+    graph, export_s = None, float("nan")
+    if "onnxruntime" in engines or "openvino" in engines:
+        t0 = time.perf_counter()
+        graph = export_onnx(backbone, example)
+        export_s = time.perf_counter() - t0
+    rows: list[EngineRow] = []
+    prev = torch.get_num_threads()
+    try:
+        for threads, rate in rates.items():
+            torch.set_num_threads(int(threads))
+            if out is not None:
+                print(f"bench monitor: engines for {label} on {threads} thread(s) ...", file=out, flush=True)
+            mine = []
+            with torch.no_grad():
+                for engine, options, fn, setup_s in _variants(backbone, example, int(threads), engines, graph):
+                    row = EngineRow(label, engine, options, int(threads), gflop, rate.floor_ms(gflop), setup_s,
+                                    float((fn(probe) - ref).abs().max()), [],
+                                    export_s if engine in ("onnxruntime", "openvino") else 0.0)
+                    for _ in range(2):
+                        fn(example)
+                    mine.append((row, fn))
+                for _ in range(reps):                   # the variants take turns: the same load for each
+                    for row, fn in mine:
+                        t0 = time.perf_counter()
+                        fn(example)
+                        row.times_ms.append((time.perf_counter() - t0) * 1e3)
+            rows += [row for row, _ in mine]
+    finally:
+        torch.set_num_threads(prev)
+    return rows
+
+
+def format_engine_table(rows: list[EngineRow]) -> list[str]:
+    lines = ["| backbone @ input | GFLOP | engine | options | threads | median ms | best ms | floor ms | "
+             "median / floor | max abs diff vs eager | set-up s (+ ONNX export) |", "|" + "---|" * 11]
+    for r in rows:
+        lines.append(f"| {r.config} | {r.gflop:.2f} | {r.engine} | {r.options} | {r.threads} | {r.median_ms:.1f} | "
+                     f"{r.best_ms:.1f} | {r.floor_ms:.1f} | {r.median_ms / r.floor_ms:.2f} | {r.max_diff:.1e} | "
+                     f"{r.setup_s:.1f}{f' (+ {r.export_s:.1f})' if r.export_s else ''} |")
+    return lines
+
+
+def winners(rows: list[EngineRow]) -> list[str]:
+    """One line per backbone@input and thread count: the fastest variant, and each other engine's best against
+    it."""
+    lines = []
+    keys = sorted({(r.config, r.threads) for r in rows}, key=lambda k: (k[0], k[1]))
+    for config, threads in keys:
+        mine = [r for r in rows if r.config == config and r.threads == threads]
+        best = min(mine, key=lambda r: r.median_ms)
+        others = {}
+        for r in mine:
+            if r.engine != best.engine and (r.engine not in others or r.median_ms < others[r.engine].median_ms):
+                others[r.engine] = r
+        rest = ", ".join(f"{e} {r.median_ms:.1f} ms (x{r.median_ms / best.median_ms:.2f})"
+                         for e, r in sorted(others.items(), key=lambda kv: kv[1].median_ms))
+        lines.append(f"- {config}, {threads} thread(s): fastest {best.engine} ({best.options}) {best.median_ms:.1f} "
+                     f"ms = {best.median_ms / best.floor_ms:.2f} x the floor of {best.floor_ms:.1f} ms; "
+                     f"then {rest or 'nothing else'}")
+    return lines

@@ -1,0 +1,75 @@
+"""The frozen backbone through OpenVINO's CPU plugin, fp32: a candidate of the monitor's "fastest" mode beside
+ONNX Runtime, since on a CPU without native bf16 or VNNI the engines differ only in how well their fp32
+convolution kernels and graph fusions fit the machine (docs/BENCHMARKS.md compares them against the machine's
+own GEMM rate). Read from the backbone's ONNX export (the one ONNX Runtime runs: converting the PyTorch module
+directly took 13 s where the export took 7 and reading it 1.5, on the loaded 2-core CPU), compiled for each
+input shape it meets, checked against eager fp32 on the example, and skipped (with the reason) when the
+`openvino` package is missing, cannot read the graph or disagrees.
+
+Options `rig bench monitor` compares: the performance hint (LATENCY: one stream using every thread for one
+request; THROUGHPUT: several streams, each request on a share of the threads) and thread pinning (OpenVINO
+binds its workers to cores when asked; beside a recorder that shares the cores, it may not pay)."""
+from __future__ import annotations
+
+import io
+import warnings
+from typing import Callable
+
+import numpy as np
+import torch
+
+from rig.models.onnx_backend import MAX_ABS_DIFF, export_onnx
+
+HINTS = ("LATENCY", "THROUGHPUT")
+
+
+def openvino_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: int | None = None,
+                    hint: str = "LATENCY", pinning: bool = False, graph: bytes | None = None) -> Callable | None:
+    """fn(x: (N,3,H,W) float tensor) -> (N, D) float32 tensor, or None when OpenVINO is unavailable, cannot read
+    the graph, or disagrees with PyTorch. `graph`: the backbone's export_onnx, when the caller has it already."""
+    if hint not in HINTS:
+        raise ValueError(f"OpenVINO hint {hint!r}: one of {', '.join(HINTS)}")
+    try:
+        import openvino as ov
+    except ImportError:
+        return None
+    config = {"PERFORMANCE_HINT": hint, "INFERENCE_NUM_THREADS": int(threads or torch.get_num_threads()),
+              "ENABLE_CPU_PINNING": bool(pinning), "INFERENCE_PRECISION_HINT": "f32"}
+    graph = graph if graph is not None else export_onnx(backbone, example)
+    if graph is None:
+        return None
+    try:
+        model = ov.convert_model(io.BytesIO(graph))
+        core = ov.Core()
+    except Exception as err:           # an operator the reader does not know, or a broken install
+        warnings.warn(f"OpenVINO could not read the backbone's graph ({type(err).__name__}: {err}); not using it",
+                      RuntimeWarning, stacklevel=2)
+        return None
+    requests: dict[tuple, object] = {}
+
+    def request_for(shape: tuple):
+        if shape not in requests:
+            m = model.clone()
+            m.reshape({m.inputs[0]: list(shape)})
+            requests[shape] = core.compile_model(m, "CPU", config).create_infer_request()
+        return requests[shape]
+
+    def run(x: torch.Tensor) -> torch.Tensor:
+        arr = np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)
+        out = request_for(arr.shape).infer({0: arr})[0]
+        return torch.from_numpy(np.array(out, dtype=np.float32, copy=True))
+
+    try:
+        got = run(example)
+    except Exception as err:
+        warnings.warn(f"OpenVINO could not run the backbone ({type(err).__name__}: {err}); not using it",
+                      RuntimeWarning, stacklevel=2)
+        return None
+    with torch.no_grad():
+        ref = backbone(example).float()
+    diff = float((got - ref).abs().max())
+    if not diff <= MAX_ABS_DIFF:
+        warnings.warn(f"OpenVINO features differ from PyTorch by {diff:.2e}; not using it", RuntimeWarning,
+                      stacklevel=2)
+        return None
+    return run
