@@ -318,6 +318,8 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
         raise UserError(f"--label must be 'schedule' or 'evidence', not {label!r}")
     if sensors not in (1, 2):
         raise UserError("--sensors must be 1 or 2")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise UserError(f"--seed {seed!r}: the split's seed must be an integer >= 0")
     if not 0 <= lead_in < seq_len:
         raise UserError(f"--lead-in must lie in [0, {seq_len - 1}] (seq_len - 1 gives a window ending at every "
                         f"valid frame)")

@@ -24,6 +24,5 @@ _ADVICE = {
 
 def os_error_line(exc: OSError) -> str:
     """One line for an OSError: the file it concerns (when known) and what to do."""
-    where = exc.filename if exc.filename is not None else "a file"
     what = _ADVICE.get(exc.errno) or (exc.strerror or str(exc) or type(exc).__name__)
-    return f"{where}: {what}"
+    return f"{exc.filename}: {what}" if exc.filename is not None else what

@@ -400,6 +400,12 @@ def test_dataset_build_names_every_trial_it_skips_and_why(tmp_path, capsys, lear
     assert {s["path"] for s in manifest["skipped_trials"]} == set(bad)
 
 
+def test_dataset_build_refuses_a_negative_seed_before_writing(tmp_path, capsys, learn_data):
+    assert _rig("dataset", "build", "--data", learn_data, "--out", tmp_path / "ds", "--seed", -1) == 2
+    _one_error_line(capsys, "--seed -1", ">= 0")
+    assert not (tmp_path / "ds").exists()
+
+
 @pytest.mark.parametrize("key, value", [("label", "stable"), ("valid_frames", "all")])
 def test_dataset_build_refuses_a_damaged_meta_naming_the_key(tmp_path, capsys, key, value):
     data = tmp_path / "data"
