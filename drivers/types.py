@@ -98,7 +98,8 @@ class Clock(Protocol):
 
 @runtime_checkable
 class ArmGripper(Protocol):
-    """An arm with a parallel gripper. Every call either succeeds or raises drivers.errors.ArmError."""
+    """An arm with a parallel gripper. Every call either succeeds or raises drivers.errors.ArmError, within a
+    bound the implementation states (the xArm driver's: README "Arm driver time bounds")."""
 
     def connect(self) -> None: ...
 
@@ -129,7 +130,8 @@ class ArmGripper(Protocol):
         """Raise ArmError if the controller or gripper reports an error now (not the cached report)."""
 
     def stop(self) -> None:
-        """Stop all motion at once (software stop, not the e-stop circuit)."""
+        """Stop all motion at once (software stop, not the e-stop circuit), confirmed by reading the state back;
+        raises drivers.errors.ArmStopUnconfirmed when it cannot confirm (the arm may still be moving)."""
 
     def close(self) -> None: ...
 

@@ -22,7 +22,9 @@ when the fingers stall). This driver is the one place that knows all that (REFER
   motion later.
 * connect() first checks that a controller answers a version request on port 502 within connect_timeout_s
   (a silent controller would keep the SDK's connect retrying for minutes), so a failed connect leaves no SDK
-  thread behind.
+  thread behind. One case remains: a controller that answers that request and falls silent during the SDK's
+  own connect gets NoDevice in time, but the SDK's connect thread then retries its version request for about
+  10 s more against the closed connection before it ends (it sends nothing).
 * the SDK is imported lazily and quietly: its stdout prints and its stdout log handlers are captured and
   forwarded to the `drivers.xarm.sdk` logger; `socket.setdefaulttimeout` is restored after connect();
 * every non-zero return code becomes an ArmError subclass that names the code and its meaning; controller

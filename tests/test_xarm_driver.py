@@ -97,6 +97,7 @@ def test_connect_enable_describe_and_no_sdk_noise_on_stdout(capsys):
         assert (info.kind, info.model, info.serial, info.firmware, info.address) == \
             ("arm", "xArm7", SimXArmAPI.SERIAL, "v2.5.0", "127.0.0.1")
         assert info.sdk == "xarm-python-sdk 1.18.4"
+        assert info.extra["type_code"] == SimXArmAPI.TYPE_CODE != info.serial      # get_robot_sn(), not `sn`
         state = r.arm.read_state()
         assert state.state == 2 and state.error_code == 0
         assert state.pose == pytest.approx(r.world.geometry.home_pose)
