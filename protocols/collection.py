@@ -26,6 +26,7 @@ import numpy as np
 from protocols.grasp_lift import run_grasp_lift
 from protocols.hooks import Hooks, NullHooks, Progress, ProtocolError
 from protocols.registry import ObjectInfo
+from protocols.session_lock import SessionLock
 from protocols.sync_report import session_report
 from protocols.trial_files import PARTIAL_SUFFIX, atomic_write_json, read_trial, trial_name
 from protocols.widths import check_range, label_for, schedule, split_counts
@@ -115,6 +116,21 @@ class Session:
         return new
 
 
+def _refusal(obj_dir: Path, data) -> str:
+    """Why a fresh collection may not start over an existing session (the caller holds the object's lock, so
+    no other collection is running there)."""
+    plan = data.get("plan") if isinstance(data, dict) else None
+    if not isinstance(plan, list):
+        return (f"{obj_dir} already holds a collection ({MANIFEST}); pass --resume to continue it, or collect into "
+                f"another --data folder")
+    done = sum(1 for e in plan if isinstance(e, dict) and (obj_dir / str(e.get("trial")) / "meta.json").exists())
+    if data.get("status") == "complete" and done == len(plan):
+        return (f"{obj_dir} already holds a complete collection ({done} trials, {MANIFEST}); collect into another "
+                f"--data folder")
+    return (f"{obj_dir} holds an interrupted collection ({done} of {len(plan)} trials done, no rig process is "
+            f"writing it); pass --resume to continue it, or collect into another --data folder")
+
+
 def read_manifest(path: Path) -> dict:
     """session.json, checked: a JSON object whose plan is a non-empty list of {trial, width_mm, label,
     requeue_of} entries. Anything else is a ProtocolError naming the file and the key (a damaged manifest is
@@ -197,10 +213,9 @@ def open_session(obj_dir: Path, object_info: ObjectInfo, widths: list[float], so
     path = obj_dir / MANIFEST
     existing_trials = sorted(p.name for p in obj_dir.glob("trial_*")) if obj_dir.is_dir() else []
     if path.exists():
-        if not resume:
-            raise ProtocolError(f"{obj_dir} already holds a collection ({MANIFEST}); pass --resume to continue it, "
-                                f"or collect into another --data folder")
         data = read_manifest(path)
+        if not resume:
+            raise ProtocolError(_refusal(obj_dir, data))
         check_resumable(path, data, object_info, widths, explicit_widths, explicit_trials)
         return Session(obj_dir, data)
     if existing_trials:
@@ -219,21 +234,6 @@ def open_session(obj_dir: Path, object_info: ObjectInfo, widths: list[float], so
     return s
 
 
-def _demote_metaless(trial_dir: Path) -> str | None:
-    """A trial folder without meta.json is not a trial (meta.json is written last, before the rename): it is
-    an interrupted one, so it becomes `<name>.partial` (marked INCOMPLETE) and the trial is redone. Called
-    with the object's lock held. Returns a note for the user, or None when there was nothing to do."""
-    if not trial_dir.is_dir() or (trial_dir / "meta.json").exists():
-        return None
-    partial = trial_dir.with_name(trial_dir.name + PARTIAL_SUFFIX)
-    if partial.exists():                # an unfinished attempt of the same trial already waits to be replaced
-        shutil.rmtree(trial_dir)
-    else:
-        os.rename(trial_dir, partial)
-        (partial / "INCOMPLETE").write_text("meta.json was missing: treated as an interrupted trial\n")
-    return f"{trial_dir.name} had no meta.json: treated as interrupted and recorded again"
-
-
 def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: ObjectInfo, hooks: Hooks | None = None,
                    trials: int | None = None, widths: list[float] | None = None, resume: bool = False,
                    progress: Callable[[Progress], None] | None = None, seed: int | None = None) -> dict:
@@ -250,8 +250,29 @@ def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: Object
     seed = int(cfg["sim"]["seed"] if seed is None else seed)
     planned, source = plan_widths(cfg, object_info, trials, widths)
     obj_dir = Path(data_dir) / object_info.name
-    session = open_session(obj_dir, object_info, planned, source, seed, resume, explicit_widths=bool(widths),
-                           explicit_trials=trials is not None)
+    with SessionLock(obj_dir):              # one writer per object, released by the kernel on any death
+        session = open_session(obj_dir, object_info, planned, source, seed, resume, explicit_widths=bool(widths),
+                               explicit_trials=trials is not None)
+        return _collect(devices, cfg, obj_dir, session, object_info, hooks, seed, progress)
+
+
+def _demote_metaless(trial_dir: Path) -> str | None:
+    """A trial folder without meta.json is not a trial (meta.json is written last, before the rename): it is
+    an interrupted one, so it becomes `<name>.partial` (marked INCOMPLETE) and the trial is redone. Called
+    with the object's lock held. Returns a note for the user, or None when there was nothing to do."""
+    if not trial_dir.is_dir() or (trial_dir / "meta.json").exists():
+        return None
+    partial = trial_dir.with_name(trial_dir.name + PARTIAL_SUFFIX)
+    if partial.exists():                # an unfinished attempt of the same trial already waits to be replaced
+        shutil.rmtree(trial_dir)
+    else:
+        os.rename(trial_dir, partial)
+        (partial / "INCOMPLETE").write_text("meta.json was missing: treated as an interrupted trial\n")
+    return f"{trial_dir.name} had no meta.json: treated as interrupted and recorded again"
+
+
+def _collect(devices, cfg: dict, obj_dir: Path, session: Session, object_info: ObjectInfo, hooks: Hooks,
+             seed: int, progress: Callable[[Progress], None] | None) -> dict:
     max_requeues = int(cfg["recording"]["max_requeues"])
     crit = float(object_info.critical_width_mm)
 
@@ -275,7 +296,7 @@ def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: Object
                                                                trial=e["trial"], phase=ph,
                                                                width_mm=e["width_mm"]))) if progress else None
         extra = {"session": {"seed": seed, "index": i, "requeue_of": entry.get("requeue_of"),
-                             "widths_source": session.data.get("widths_source")}}
+                             "widths_source": session.data.get("widths_source"), "writer_pid": os.getpid()}}
         res = run_grasp_lift(devices, cfg, object_info.name, object_info.width_mm, entry["width_mm"],
                              obj_dir / entry["trial"], entry["trial"], hooks,
                              labeler=_labeler(entry["width_mm"], crit), extra_meta=extra, on_phase=on_phase)

@@ -311,6 +311,9 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
             flags += [f"sync: {r}" for r in recording.sync["reasons"]]
         if not enough:
             flags.append(f"only {len(recording.rows)} frames: fewer than valid_frames_min")
+        lift_frames = sum(1 for r in recording.rows if r["phase"] == "lift")
+        if lift_frames == 0:
+            flags.append(f"no lift frames were recorded: valid_frames {vf} lie outside the lift")
         if t.stopped_by_hook:
             flags.append("stopped by hook")
         t0 = recording.t_start
@@ -353,17 +356,18 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
         t.phase("done")
         return TrialResult(path=path, meta=meta, recording=recording)
     except BaseException as exc:
+        stopped = "arm stopped"
         try:
             arm.stop()
-        except BaseException:
-            pass
+        except BaseException as stop_exc:       # the cause is re-raised below, not the cleanup's error
+            stopped = f"arm stop not confirmed ({stop_exc})"
         if t.rec is not None and t.rec.started:
             try:
                 t.rec.stop()
             except BaseException:
                 pass
         try:
-            writer.abort(f"{type(exc).__name__}: {exc} (during {ctx.phase})")
+            writer.abort(f"{type(exc).__name__}: {exc} (during {ctx.phase}); {stopped}")
         except BaseException:
             pass
         raise

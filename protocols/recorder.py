@@ -132,6 +132,11 @@ class Recorder:
         self.writer = writer
         self.arm_poll_hz = arm_poll_hz
         self.read_timeout_s = read_timeout_s
+        # A stream is lost after `stream_loss_frames` frame periods without a sample (a tactile sensor: at least
+        # three of its own periods); reads wait half of that, so a loss is seen within 1.5 times the bound.
+        self.loss_frames = int(cfg["recording"]["stream_loss_frames"])
+        self.camera_loss_s = self.loss_frames / max(self.fps, 1e-3)
+        self.tactile_loss_s = max(self.camera_loss_s, 3.0 / max(float(devices.tactile.nominal_rate_hz), 1e-3))
         self.join_timeout_s = join_timeout_s
         self.keep_gray = keep_gray
         self._stop = threading.Event()
@@ -280,23 +285,41 @@ class Recorder:
         """Acquisition ends with the first sample stamped after the stop request."""
         return self._stop.is_set() or (self._t_stop_req is not None and t > self._t_stop_req)
 
+    def _lost(self, last_t: float, bound_s: float, ref_t: float | None = None) -> float | None:
+        """The gap (s) from `last_t` to `ref_t` (default now: after a read found nothing to read), never past the
+        stop request, when it exceeds `bound_s`. A reader with a backlog compares sample times, not now."""
+        end = self.clock.now() if ref_t is None else ref_t
+        if self._t_stop_req is not None:
+            end = min(end, self._t_stop_req)
+        gap = end - last_t
+        return gap if gap > bound_s else None
+
+    def _stream_lost(self, what: str, gap_s: float, bound_s: float) -> str:
+        return (f"{what} stream lost during {self.phase}: nothing for {gap_s * 1000:.0f} ms (limit "
+                f"{bound_s * 1000:.0f} ms, [recording] stream_loss_frames = {self.loss_frames} frame periods); "
+                f"check its cable and `rig devices`")
+
     def _camera_loop(self) -> None:
         cam = self.devices.camera
         last_seq = None
-        failures = 0
+        last_t = self.t_start                   # host time of the newest fresh frame (or the start)
+        wait_s = min(self.read_timeout_s, self.camera_loss_s / 2)
         while not self._stop.is_set():
             try:
-                frame = cam.read(timeout_s=self.read_timeout_s)
+                frame = cam.read(timeout_s=wait_s)
             except CameraError as exc:
-                if self._t_stop_req is not None:
-                    return
-                failures += 1
-                if failures * self.read_timeout_s >= 2.0:     # 2 s without frames: the camera is gone
-                    raise CameraError(f"camera stopped delivering frames during the trial ({exc})") from exc
-                continue
-            failures = 0
+                gap = self._lost(last_t, self.camera_loss_s)
+                if gap is None:
+                    if self._t_stop_req is not None:
+                        return                  # a tail shorter than the bound is counted by the sync report
+                    continue
+                try:                            # confirm: a reader that was held up finds frames waiting
+                    frame = cam.read(timeout_s=wait_s / 2)
+                except CameraError:
+                    raise CameraError(self._stream_lost("camera", gap, self.camera_loss_s)) from exc
             if frame.t_host < self.t_start:
                 continue                                        # buffered before this trial
+            last_t = max(last_t, frame.t_host)
             if self._cam_base is None:
                 self._cam_base = cam.stats.copy()
             if self._stopping_after(frame.t_host):
@@ -331,27 +354,50 @@ class Recorder:
                     sub.put(item)
                 self._tell_listeners(listeners, item)
 
+    def _check_tactile_gaps(self, last_t: list, last_dev: list, now_t: float, now_dev: float) -> None:
+        """Raise TactileError when a sensor's newest reading is older than the bound against the reading just
+        read (device times, or host times for a sensor silent since the start: sample times, not now, so a
+        reader with a backlog sees no gap that the bus did not have)."""
+        if self._t_stop_req is not None:
+            return                              # past the stop: the window is recorded; tails are in the report
+        for k, t in enumerate(last_dev):
+            gap = now_dev - t if t is not None else now_t - last_t[k]
+            if gap > self.tactile_loss_s:
+                raise TactileError(self._stream_lost(f"tactile sensor {k}", gap, self.tactile_loss_s))
+
     def _tactile_loop(self) -> None:
         tac = self.devices.tactile
-        failures = 0
+        last_t = [self.t_start] * tac.n_sensors     # host time of each sensor's newest reading (or the start)
+        last_dev: list[float | None] = [None] * tac.n_sensors   # and its device time (s), for gaps between readings
+        # The driver's read timeout is wall time: waits of 20 ms keep the check on the rig clock close at any
+        # simulated speed.
+        wait_s = min(self.read_timeout_s, self.tactile_loss_s / 2, 0.02)
         while not self._stop.is_set():
             try:
-                s = tac.read(timeout_s=self.read_timeout_s)
-            except TactileError as exc:
-                if self._t_stop_req is not None:
-                    return
-                failures += 1
-                if failures * self.read_timeout_s >= 2.0:
-                    raise TactileError(f"tactile sensors stopped delivering readings during the trial ({exc})") \
-                        from exc
-                continue
-            failures = 0
+                s = tac.read(timeout_s=wait_s)
+            except TactileError:
+                silent = [k for k, t in enumerate(last_t) if self._lost(t, self.tactile_loss_s) is not None]
+                if not silent:
+                    if self._t_stop_req is not None:
+                        return
+                    continue
+                try:                                # confirm: a reader that was held up finds readings waiting
+                    s = tac.read(timeout_s=wait_s)
+                except TactileError:
+                    k = silent[0]
+                    raise TactileError(self._stream_lost(f"tactile sensor {k}", self._lost(last_t[k], 0.0),
+                                                         self.tactile_loss_s)) from None
             if s.t_host < self.t_start - TACTILE_KEEP_BEFORE_S:
                 continue
             with self._lock:
                 self._tactile.append(s)
                 if 0 <= s.sensor < len(self._latest_tac):
                     self._latest_tac[s.sensor] = s
+            if 0 <= s.sensor < len(last_t) and s.t_host >= self.t_start:
+                last_t[s.sensor] = max(last_t[s.sensor], s.t_host)
+                dev = s.t_device_ms / 1000.0 if np.isfinite(s.t_device_ms) else s.t_host
+                last_dev[s.sensor] = dev if last_dev[s.sensor] is None else max(last_dev[s.sensor], dev)
+                self._check_tactile_gaps(last_t, last_dev, s.t_host, dev)    # one sensor silent beside a live one
             # Keep reading a little past the stop so the last frame can pair with a reading after it.
             if self._t_stop_req is not None and s.t_host > self._t_stop_req + 1.0 / max(tac.nominal_rate_hz, 1.0):
                 return
@@ -408,11 +454,13 @@ class Recorder:
         tactile = np.zeros((T, n_sensors, 4, 4, 3), dtype=np.uint16)
         ages = np.full((T, n_sensors), np.nan)
         readings = []
+        tail_ms = []                    # per sensor: stop minus its last reading in the window (a lost tail)
         missing = 0
         for k in range(n_sensors):
             mine = sorted((s for s in samples if s.sensor == k), key=lambda s: s.t_host)
             in_trial = [s for s in mine if self.t_start <= s.t_host <= self.t_stop]
             readings.append(len(in_trial))
+            tail_ms.append(round((self.t_stop - max((s.t_host for s in in_trial), default=self.t_start)) * 1000.0, 3))
             missing += sum(int(s.missing_taxels) for s in in_trial)
             if not mine or T == 0:
                 continue
@@ -447,9 +495,14 @@ class Recorder:
             fps=self.fps, cam_seq=[f.seq for f in frames], cam_t_device_ms=[f.t_device_ms for f in frames],
             cam_t_host=list(t_frames), driver_dropped=cam_delta.dropped, driver_overflowed=cam_delta.overflowed,
             duplicates=self._duplicates + cam_delta.duplicates, tactile_age_ms=ages, n_sensors=n_sensors,
-            tactile_readings=readings, missing_taxels=missing, limits=self.limits)
+            tactile_readings=readings, missing_taxels=missing, limits=self.limits,
+            window_s=self.t_stop - self.t_start, tactile_tail_ms=tail_ms,
+            tactile_period_ms=1000.0 / max(float(self.devices.tactile.nominal_rate_hz), 1e-3))
         sync["tactile_stale"] = int(sum(now.minus(base).stale for now, base in zip(tac_now, self._tac_base or tac_now)))
         sync["subscriber_drops"] = sum(s.dropped for s in self._subs)
+        # Bus error frames and malformed frames the tactile driver counted per sensor during the trial (a CAN
+        # error frame concerns every sensor, so it counts once for each).
+        sync["tactile_errors"] = [int(now.minus(base).errors) for now, base in zip(tac_now, self._tac_base or tac_now)]
         if self.listener_errors:
             sync["listener_errors"] = list(self.listener_errors)
         if errors:

@@ -37,6 +37,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from protocols.session_lock import claim_partial
+
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 TACTILE_KINDS = ("array", "optical")
@@ -163,7 +165,7 @@ class TrialWriter:
     Frames may be added from a writer thread while acquisition runs (`add_frame` only touches its own file).
     """
 
-    def __init__(self, final_dir: Path | str, overwrite_partial: bool = True):
+    def __init__(self, final_dir: Path | str, overwrite_partial: bool = True, session_dir: Path | str | None = None):
         self.final_dir = Path(final_dir)
         if self.final_dir.exists():
             raise FileExistsError(f"{self.final_dir} already holds a completed trial; it is never overwritten")
@@ -171,7 +173,9 @@ class TrialWriter:
         if self.partial_dir.exists():
             if not overwrite_partial:
                 raise FileExistsError(f"{self.partial_dir} exists")
-            shutil.rmtree(self.partial_dir)
+            # Only the holder of the object's lock (or anyone, when nobody holds it) replaces a .partial.
+            with claim_partial(session_dir if session_dir is not None else self.final_dir.parent, self.partial_dir):
+                shutil.rmtree(self.partial_dir)
         (self.partial_dir / "color").mkdir(parents=True)
         self._written: list[Path] = []
         self._tactile_shape: tuple[int, ...] | None = None     # set by write_tactile (array kind)

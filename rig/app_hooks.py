@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import sys
 
-from protocols.hooks import Hooks, TrialContext
+from protocols.hooks import Hooks, TrialContext, combine
+from rig.sim_faults import FaultHooks, parse_faults
 
 
 class OperatorHooks(Hooks):
@@ -42,4 +43,7 @@ class SimHooks(Hooks):
 
 
 def rig_hooks(built, assume_yes: bool = False) -> Hooks:
-    return SimHooks(built.sim) if built.is_mock else OperatorHooks(assume_yes=assume_yes)
+    if not built.is_mock:
+        return OperatorHooks(assume_yes=assume_yes)
+    faults = parse_faults(built.cfg["sim"]["faults"])           # [sim] faults and --fault: rehearsed faults
+    return combine(SimHooks(built.sim), FaultHooks(built.sim, faults) if faults else None)

@@ -1,6 +1,7 @@
 """`rig`: the command line. Each subcommand lives in rig/commands/<name>.py with `register(subparsers)`; its
 handler returns an exit code. Every expected failure (bad input, missing device, bad config) is printed as one
-line on stderr with exit status 2; Ctrl-C exits 130 after the handler has stopped the arm."""
+line on stderr with exit status 2; Ctrl-C exits 130 after the handler has stopped the arm, SIGTERM and SIGHUP
+the same way with 143 and 129 (rig/signals.py)."""
 from __future__ import annotations
 
 import argparse
@@ -9,6 +10,7 @@ import sys
 
 from rig.errors import UserError, os_error_line
 from rig.log_setup import configure as configure_logging
+from rig.signals import Terminated, terminate_like_ctrl_c
 
 # Order is the order `rig --help` lists them.
 COMMAND_MODULES = [
@@ -61,7 +63,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     configure_logging(args.verbose, args.log_file)
     try:
-        return int(args.handler(args) or 0)
+        with terminate_like_ctrl_c():               # SIGTERM / SIGHUP: handled like Ctrl-C (rig/signals.py)
+            return int(args.handler(args) or 0)
+    except Terminated as exc:
+        try:
+            print(f"rig: terminated ({exc.name})", file=sys.stderr)
+        except OSError:                             # SIGHUP: the terminal may be gone
+            pass
+        return exc.exit_code
     except KeyboardInterrupt:
         print("rig: interrupted", file=sys.stderr)
         return 130

@@ -2,6 +2,7 @@
 catalog on the simulated rig), checking the data folder before anything moves, and the progress bar."""
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -51,6 +52,23 @@ def resolve_object(args, cfg: dict, data_dir: Path):
         info.mass_g = float(getattr(args, "mass_g", None) or info.mass_g)
     check_fits_gripper(name, info.width_mm, cfg, "--width-mm" if width is not None else str(data_dir / "objects.toml"))
     return info, None
+
+
+@contextlib.contextmanager
+def arm_stopped_after(arm):
+    """Stop the arm when the block ends, however it ends. When the block failed, its error is the one the user
+    sees (an arm that dropped its connection reports that, not the cleanup's "stop failed: not connected"); a
+    stop that cannot be confirmed is added to that one line."""
+    try:
+        yield
+    except BaseException as exc:
+        try:
+            arm.stop()
+        except Exception as stop_exc:
+            if len(exc.args) == 1 and isinstance(exc.args[0], str):
+                exc.args = (f"{exc.args[0]}; the arm stop afterwards was not confirmed ({stop_exc})",)
+        raise
+    arm.stop()
 
 
 class ProgressBar:

@@ -7,6 +7,7 @@ import importlib
 BENCH_MODULES = [
     "rig.bench_monitor",
     "rig.bench_acquisition",
+    "rig.bench_faults",
     "rig.bench_export",
 ]
 

@@ -7,7 +7,7 @@ import argparse
 from protocols.calibration import calibrate
 from protocols.hooks import combine
 from rig.app_hooks import rig_hooks
-from rig.commands.acquire_common import ProgressBar, check_data_dir, resolve_object
+from rig.commands.acquire_common import ProgressBar, arm_stopped_after, check_data_dir, resolve_object
 from rig.commands.common import add_rig_args, load_cfg_from_args, sim_speed_from_args
 from rig.commands.view_args import add_view_args, open_view
 
@@ -46,13 +46,12 @@ def run(args: argparse.Namespace) -> int:
         built.devices.arm.enable()
         bar = ProgressBar(f"calibrate {info.name}", args.max_attempts, quiet=args.quiet)
         try:
-            result = calibrate(built.devices, cfg, data_dir, info, combine(rig_hooks(built, args.yes), view),
-                               judge=args.judge, tolerance=args.tolerance, max_attempts=args.max_attempts,
-                               progress=bar,
-                               ask=_ask if args.judge == "ask" else None)
+            with arm_stopped_after(built.devices.arm):
+                result = calibrate(built.devices, cfg, data_dir, info, combine(rig_hooks(built, args.yes), view),
+                                   judge=args.judge, tolerance=args.tolerance, max_attempts=args.max_attempts,
+                                   progress=bar, ask=_ask if args.judge == "ask" else None)
         finally:
             bar.close()
-            built.devices.arm.stop()
     for h in result.history:
         print(f"  attempt {h['attempt']:2d}  {h['width_mm']:7.3f} mm  {'stable' if h['label'] else 'slip'}")
     state = "converged" if result.converged else f"NOT converged in {result.attempts} attempts"

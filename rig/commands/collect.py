@@ -8,7 +8,7 @@ from protocols.hooks import combine
 from protocols.registry import upsert_object
 from protocols.widths import parse_widths
 from rig.app_hooks import rig_hooks
-from rig.commands.acquire_common import ProgressBar, check_data_dir, resolve_object
+from rig.commands.acquire_common import ProgressBar, arm_stopped_after, check_data_dir, resolve_object
 from rig.commands.common import add_rig_args, load_cfg_from_args, sim_speed_from_args
 from rig.commands.view_args import add_view_args, open_view
 from rig.compute_device import add_device_arg
@@ -146,11 +146,11 @@ def run(args: argparse.Namespace) -> int:
         built.devices.arm.enable()
         bar = ProgressBar(f"collect {info.name}", len(planned), quiet=args.quiet)
         try:
-            summary = run_collection(built.devices, cfg, data_dir, info, hooks,
-                                     trials=args.trials, widths=widths, resume=args.resume, progress=bar)
+            with arm_stopped_after(built.devices.arm):
+                summary = run_collection(built.devices, cfg, data_dir, info, hooks,
+                                         trials=args.trials, widths=widths, resume=args.resume, progress=bar)
         finally:
             bar.close()
-            built.devices.arm.stop()
             if reflex is not None:
                 reflex.close()
     print_summary(summary)

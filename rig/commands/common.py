@@ -6,6 +6,7 @@ import argparse
 
 from rig.config import load_config
 from rig.errors import UserError
+from rig.sim_faults import FaultSpecError, parse_faults
 
 
 def add_rig_args(p: argparse.ArgumentParser, data: bool = True, object_arg: bool = True) -> None:
@@ -17,6 +18,9 @@ def add_rig_args(p: argparse.ArgumentParser, data: bool = True, object_arg: bool
                    help="simulated rig only: time factor (1 = real time, 4, ..., max)")
     p.add_argument("--objects", default=None, metavar="CATALOG",
                    help="simulated rig only: object catalog TOML (default mock/objects.toml)")
+    p.add_argument("--fault", action="append", default=None, metavar="KIND@PHASE[+FRAMES]",
+                   help="simulated rig only: rehearse a fault, e.g. camera_unplug@lift+5 (repeatable; adds to "
+                        "[sim] faults; README: the simulated rig)")
     if object_arg:
         p.add_argument("--object", default=None, metavar="NAME", help="object name")
 
@@ -25,6 +29,13 @@ def load_cfg_from_args(args) -> dict:
     cfg = load_config(args.config)
     if getattr(args, "objects", None):
         cfg["sim"]["catalog"] = args.objects
+    cfg["sim"]["faults"] = list(cfg["sim"]["faults"]) + list(getattr(args, "fault", None) or [])
+    try:
+        faults = parse_faults(cfg["sim"]["faults"])
+    except FaultSpecError as exc:
+        raise UserError(str(exc)) from None
+    if faults and not getattr(args, "mock", True):         # (sim-collect has no --mock: it is simulated)
+        raise UserError("faults ([sim] faults, --fault) are rehearsed on the simulated rig only: add --mock")
     return cfg
 
 

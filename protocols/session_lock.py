@@ -1,0 +1,108 @@
+"""One writer per object: an OS lock on DATA/<object>/.session.lock, held for a collection's (or a
+calibration's) whole life.
+
+Why an flock and not a PID file: the kernel releases it when the holder dies in any way (kill -9, a power
+cut ends the process too), so there is never a stale lock to clean up by hand; the holder's PID is written
+into the file only so that a refused process can name it. The lock file itself is never removed (removing
+it would let two processes lock two different files of the same name).
+
+A `.partial` trial folder is the holder's work in progress: `TrialWriter` replaces one only when this process
+holds its object's lock, or when nobody does (`claim_partial`).
+"""
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+from pathlib import Path
+
+from protocols.hooks import ProtocolError
+
+LOCK_NAME = ".session.lock"
+
+_held: dict[Path, "SessionLock"] = {}      # object folders whose lock this process holds
+
+
+def _key(obj_dir: Path | str) -> Path:
+    return Path(obj_dir).resolve()
+
+
+def _holder_pid(fd: int) -> str:
+    try:
+        text = os.pread(fd, 32, 0).decode(errors="replace").strip()
+    except OSError:
+        text = ""
+    return text if text.isdigit() else "unknown"
+
+
+class SessionLock:
+    """The exclusive lock of one object's folder. `acquire()` never waits: a held lock is a ProtocolError."""
+
+    def __init__(self, obj_dir: Path | str, what: str = "collection"):
+        self.obj_dir = Path(obj_dir)
+        self.path = self.obj_dir / LOCK_NAME
+        self.what = what
+        self._fd: int | None = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def acquire(self) -> "SessionLock":
+        self.obj_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            pid = _holder_pid(fd)
+            os.close(fd)
+            raise ProtocolError(f"another rig process (PID {pid}) is writing {self.obj_dir} right now; wait for "
+                                f"it to end (or stop it), then run again") from None
+        except BaseException:
+            os.close(fd)
+            raise
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        _held[_key(self.obj_dir)] = self
+        return self
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        _held.pop(_key(self.obj_dir), None)
+        fd, self._fd = self._fd, None
+        with contextlib.suppress(OSError):
+            os.ftruncate(fd, 0)
+        os.close(fd)                        # closing the only descriptor releases the flock
+
+    def __enter__(self) -> "SessionLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def held_here(obj_dir: Path | str) -> bool:
+    """Whether this process holds the lock of `obj_dir`."""
+    return _key(obj_dir) in _held
+
+
+@contextlib.contextmanager
+def claim_partial(obj_dir: Path | str, partial: Path):
+    """Hold `obj_dir` (if this process does not already) while the block replaces `partial`; a ProtocolError
+    names the PID of a live process that owns it. Without a lock file nobody collects there: nothing to hold."""
+    obj_dir = Path(obj_dir)
+    if held_here(obj_dir) or not (obj_dir / LOCK_NAME).exists():
+        yield
+        return
+    fd = os.open(obj_dir / LOCK_NAME, os.O_RDWR)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ProtocolError(f"{partial} belongs to a running rig process (PID {_holder_pid(fd)}); it is "
+                                f"not removed") from None
+        yield
+    finally:
+        os.close(fd)

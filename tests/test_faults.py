@@ -1,0 +1,228 @@
+"""Faults during a collection, through the CLI on the simulated rig (issue 13, part 1): a second writer of the
+same object, SIGTERM mid-trial, kill -9 at random moments, a camera or tactile stream lost at each recorded
+phase, an arm collision and a dropped arm connection. Each fault comes from the simulated devices' own fault
+methods (`--fault`, rig/sim_faults.py); the collections are short (two trials, a small camera mode, a 15 mm
+lift) to keep the suite's time."""
+from __future__ import annotations
+
+import json
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import mock.world
+import rig.sim_faults
+from mock.catalog import load_catalog
+from protocols.trial_files import PARTIAL_SUFFIX
+from rig.bench_faults import collect_command, completed, kill_resume, orphans
+from rig.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+OBJECT = "can"
+FAST = """
+[camera]
+width = 640
+height = 360
+crop = [80, 0, 480, 360]
+out_width = 320
+out_height = 240
+
+[tactile]
+baseline_s = 0.1
+
+[protocol]
+approach_height_mm = 20.0
+open_margin_mm = 3.0
+close_speed = 3000
+move_speed_mm_s = 250.0
+move_acc_mm_s2 = 3000.0
+lift_mm = 15.0
+lift_speed_mm_s = 60.0
+pre_roll_s = 0.2
+settle_s = 0.3
+hold_s = 0.2
+
+[recording]
+valid_frames_min = 10
+"""
+
+
+def _setup(tmp_path: Path) -> tuple[Path, Path]:
+    data, config = tmp_path / "data", tmp_path / "fast.toml"
+    data.mkdir()
+    config.write_text(FAST)
+    spec = load_catalog()[OBJECT]
+    crit = spec.critical_opening_mm()
+    (data / "objects.toml").write_text(
+        f'[{OBJECT}]\ncategory = "{spec.category}"\nwidth_mm = {spec.width_mm}\nmass_g = {spec.mass_g}\n'
+        f'critical_width_mm = {crit:.4f}\nnotes = ""\n[{OBJECT}.calibration]\nmethod = "test"\n'
+        f'bracket = [{crit - 0.1:.4f}, {crit + 0.1:.4f}]\nattempts = 1\ntolerance = 0.5\nconverged = true\n')
+    return data, config
+
+
+def _rig(data: Path, config: Path, *extra: str) -> int:
+    return main(["collect", "--mock", "--sim-speed", "max", "--quiet", "--object", OBJECT, "--data", str(data),
+                 "--trials", "2", "--config", str(config), "--resume", *extra])
+
+
+def _meta(trial_dir: Path) -> dict:
+    return json.loads((trial_dir / "meta.json").read_text())
+
+
+def _wait_for(predicate, proc: subprocess.Popen, what: str, timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"the collection ended (exit {proc.returncode}) before {what}")
+        time.sleep(0.02)
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def _assert_complete(obj: Path, trials: int) -> None:
+    session = json.loads((obj / "session.json").read_text())
+    done = completed(obj)
+    assert session["status"] == "complete" and len(done) == len(session["plan"])
+    assert sum(1 for name in done if not _meta(obj / name).get("flags")) >= 1
+    assert len([e for e in session["plan"] if not e.get("requeue_of")]) == trials
+    assert orphans(obj) == []
+    for name in done:                                   # every frame of a committed trial is on disk
+        m = _meta(obj / name)
+        assert len(list((obj / name / "color").glob("*.jpg"))) == m["n_frames"]
+
+
+def test_one_writer_per_object_and_sigterm_stops_cleanly(tmp_path, capsys):
+    """Two `--resume` on one object: the second refuses in one line naming the first's PID; then SIGTERM mid-
+    trial: exit 143, one line, the trial INCOMPLETE with the arm stopped; a resume completes the collection and
+    every committed trial was written by one process, never by the refused one."""
+    data, config = _setup(tmp_path)
+    obj = data / OBJECT
+    cmd = collect_command(data, OBJECT, 2, config, None)
+    first = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                             start_new_session=True)
+    try:
+        _wait_for(lambda: (obj / "trial_000.partial").is_dir(), first, "the first trial started")
+        second = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert second.returncode == 2
+        lines = second.stderr.strip().splitlines()
+        assert len(lines) == 1 and f"PID {first.pid}" in lines[0] and "another rig process" in lines[0], lines
+        assert (obj / ".session.lock").read_text().strip() == str(first.pid)
+
+        # SIGTERM in the middle of the second trial's recording.
+        _wait_for(lambda: len(list((obj / "trial_001.partial" / "color").glob("*.jpg"))) >= 10, first,
+                  "the second trial recorded frames")
+        os.killpg(first.pid, signal.SIGTERM)
+        _, err = first.communicate(timeout=60)
+    finally:
+        if first.poll() is None:
+            os.killpg(first.pid, signal.SIGKILL)
+            first.wait(timeout=30)
+    assert first.returncode == 143
+    assert err.strip().splitlines() == ["rig: terminated (SIGTERM)"]
+    marker = (obj / "trial_001.partial" / "INCOMPLETE").read_text()
+    assert "Terminated: SIGTERM received" in marker and marker.strip().endswith("; arm stopped"), marker
+    assert not (obj / "trial_001").exists()
+    assert (obj / ".session.lock").read_text() == ""          # released by the kernel with the process
+
+    capsys.readouterr()
+    assert _rig(data, config) == 0
+    _assert_complete(obj, 2)
+    writers = {name: _meta(obj / name)["session"]["writer_pid"] for name in completed(obj)}
+    assert writers["trial_000"] == first.pid and set(writers.values()) <= {first.pid, os.getpid()}
+
+
+def test_kill_9_at_random_moments_then_resume_loses_nothing(tmp_path):
+    """kill -9 at three random moments (the ten-moment version: `rig bench kill-resume`), then `--resume`:
+    every trial completed before a kill is byte-identical at the end, no orphan, the count right."""
+    data, config = _setup(tmp_path)
+    seed = 13
+    res = kill_resume(data, OBJECT, 2, 3, random.Random(seed), max_delay_s=6.0, config=config)
+    assert res["kills"] >= 1, f"no kill landed (seed {seed}): {res['rounds']}"
+    assert res["final_exit"] == 0, res["final_stderr"]
+    assert res["changed"] == [] and res["orphans"] == [], (seed, res["changed"], res["orphans"])
+    _assert_complete(data / OBJECT, 2)
+
+
+STREAM_FAULTS = [(kind, phase) for kind in ("camera_unplug", "tactile_silence") for phase in rig.sim_faults.PHASES]
+
+
+@pytest.fixture
+def arm_log(monkeypatch):
+    """What the simulated arm's plant was told, on the simulated clock, and when each fault fired."""
+    log: list[tuple[str, float]] = []
+    move, stop, inject = mock.world.ArmPlant.move_linear, mock.world.ArmPlant.stop, rig.sim_faults.inject
+
+    def logged_move(self, *a, **k):
+        log.append(("move", self._clock.now()))
+        return move(self, *a, **k)
+
+    def logged_stop(self):
+        log.append(("stop", self._clock.now()))
+        return stop(self)
+
+    def logged_inject(sim, fault):
+        log.append(("fault", sim.clock.now()))
+        return inject(sim, fault)
+    monkeypatch.setattr(mock.world.ArmPlant, "move_linear", logged_move)
+    monkeypatch.setattr(mock.world.ArmPlant, "stop", logged_stop)
+    monkeypatch.setattr(rig.sim_faults, "inject", logged_inject)
+    return log
+
+
+def _stopped_after_fault(log: list) -> bool:
+    """A stop came after the fault and nothing moved the arm after that stop."""
+    kinds = [k for k, _ in log]
+    if "fault" not in kinds:
+        return False
+    after = kinds[kinds.index("fault"):]
+    return "stop" in after and "move" not in after[after.index("stop"):]
+
+
+def test_lost_streams_and_arm_faults_are_never_committed_as_ok_and_resume_completes(tmp_path, capsys, arm_log):
+    """A camera or tactile stream lost at every recorded phase, an arm collision and a dropped arm connection,
+    one run each on the same collection: one line naming the cause, exit 2, the arm stopped with nothing
+    commanded after (a dropped connection: the stop said to be unconfirmed), no trial recorded under the fault
+    committed as ok; then a resume (with CAN error frames on the tactile bus) completes the collection and
+    counts those frames in the trial's sync report."""
+    data, config = _setup(tmp_path)
+    obj = data / OBJECT
+    # A tail lost in the hold can be too short for the loss check: that trial is committed flagged, and the
+    # next one stops on the dead stream, at its tactile baseline with the driver's own line when it comes first
+    # (also with the camera gone: the simulated clock then runs ahead of the tactile reader).
+    lost = ("stream lost during", "no reading from")
+    cases = [(f"{kind}@{phase}+2", lost) for kind, phase in STREAM_FAULTS]
+    cases += [("collision@lift+2", ("31",)), ("disconnect@lift+2", ("not connected",))]
+    for spec, needles in cases:
+        before = set(completed(obj))
+        arm_log.clear()
+        code = _rig(data, config, "--fault", spec)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and err[0].startswith("rig: error: "), (spec, err)
+        assert any(needle in err[0] for needle in needles), (spec, err)
+        assert not err[0].startswith("rig: error: xArm stop failed"), (spec, err)      # the cause, not the cleanup
+        if spec.startswith("disconnect"):       # nothing reaches the controller: the stop is said to be unconfirmed
+            assert "arm stop afterwards was not confirmed" in err[0], err
+        else:
+            assert _stopped_after_fault(arm_log), (spec, arm_log)
+        if "stream lost" in err[0]:
+            gap, limit = map(int, re.search(r"nothing for (\d+) ms \(limit (\d+) ms", err[0]).groups())
+            assert gap <= 3 * limit, (spec, err[0])               # seen within a few frame periods, not 2 s
+        for name in set(completed(obj)) - before:                # a trial committed under the fault: flagged
+            sync = _meta(obj / name)["sync"]
+            assert sync["verdict"] != "ok" and _meta(obj / name)["flags"], (spec, name, sync["reasons"])
+        partial = sorted(obj.glob(f"trial_*{PARTIAL_SUFFIX}"))
+        assert len(partial) == 1, (spec, partial)
+        marker = (partial[0] / "INCOMPLETE").read_text()
+        assert "arm stop" in marker, (spec, marker)
+    assert _rig(data, config, "--fault", "can_errors=5@lift+2") == 0
+    _assert_complete(obj, 2)
+    errors = [_meta(obj / name)["sync"]["tactile_errors"] for name in completed(obj)]
+    assert [5, 5] in errors, errors
