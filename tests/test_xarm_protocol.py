@@ -182,6 +182,21 @@ def test_report_stream_silent_before_the_sdk_synced_cannot_hang_a_move():
         b.close()
 
 
+def test_a_motion_past_its_timeout_is_stopped_and_a_stop_mid_lift_is_confirmed(bench):
+    exc, elapsed = timed(bench.arm.move_z, -100, 20, 200, timeout_s=0.5)       # needs 5.1 s
+    assert isinstance(exc, ArmTimeout) and "has been stopped" in str(exc)
+    report("move_z past its timeout_s = 0.5", elapsed, 0.5 + T)
+    assert bench.arm_stopped()
+    z = bench.arm.pose()[2]
+    bench.arm.move_z(-50, 20, 200, wait=False)                                  # the slip reflex's lift
+    bench.clock.sleep(0.3)
+    t0 = time.monotonic()
+    bench.arm.stop()
+    report("stop() mid-motion, confirmed", time.monotonic() - t0, T)
+    assert bench.arm_stopped() and z - 50 < bench.arm.pose()[2] < z
+    bench.arm.wait_motion(1.0)                                                  # a stop just ends the wait
+
+
 # ---------------------------------------------------------------------------------- codes during a motion
 
 @pytest.mark.parametrize("code,kind", [(31, ArmCollision), (23, ArmJointLimit), (19, GripperCommError)],
