@@ -40,19 +40,23 @@ import numpy as np
 
 from protocols.trial_files import TrialFormatError, atomic_write_json, list_trials
 from rig.errors import UserError
+from rig.gelsight_flow import FLOW_SOURCE, flow_cache
 from rig.experiment_rows import (LATE_GAINS, OPTIONS, SELECTED, LateRow, TrainedRow, late_fusion, parse_row,
                                  select_by_validation, trained_rows)
 
 SEQ_LEN = 8        # the paper's window for this data (21 frames per grasp -> 14 windows)
-# The rows, in table order; the first is the default configuration. See rig.experiment_rows for the grammar.
+# The rows, in table order (and training order: the paper's network, then the GelSight change images, the
+# single-modality rows, late fusion, then the variants of step 1); the first is the default configuration.
+# See rig.experiment_rows for the grammar.
 DEFAULT_ROWS = (
     SELECTED,
-    "cnn-mstcn/both", "cnn-mstcn/both+k35", "cnn-mstcn/both+rel", "cnn-mstcn/both+k35+rel",
-    "cnn-tcn/both", "cnn-tcn/both+rel", "cnn-lstm/both", "cnn-lstm/both+rel",
-    "cnn-mstcn/both+change", "cnn-mstcn/both+k35+rel+change", "cnn-mstcn/both+k35+rel+change+cw",
-    "cnn-mstcn/tactile", "cnn-mstcn/tactile+change", "cnn-mstcn/tactile+k35+rel+change",
-    "cnn-mstcn/visual", "cnn-mstcn/visual+k35+rel",
+    "cnn-mstcn/both", "cnn-mstcn/both+change",
+    "cnn-mstcn/tactile", "cnn-mstcn/tactile+change", "cnn-mstcn/visual",
     "late:cnn-mstcn/tactile+change&cnn-mstcn/visual",
+    "cnn-mstcn/both+k35+rel+change", "cnn-mstcn/both+k35+rel+change+cw",
+    "cnn-mstcn/both+k35", "cnn-mstcn/both+rel", "cnn-mstcn/both+k35+rel",
+    "cnn-tcn/both", "cnn-tcn/both+rel", "cnn-lstm/both", "cnn-lstm/both+rel",
+    "cnn-mstcn/tactile+k35+rel+change", "cnn-mstcn/visual+k35+rel",
     "late:cnn-mstcn/tactile+k35+rel+change&cnn-mstcn/visual+k35+rel",
 )
 PAPER_NETWORK = "cnn-mstcn/both"
@@ -191,8 +195,11 @@ class Experiment:
             pre, pid = default_preprocess()
         caches = {}
         for source in sources:
-            cache = FeatureCache(self.out, self.backbone, self.data, preprocess=pre, preprocess_id=pid,
-                                 source=source)
+            if source == FLOW_SOURCE:
+                cache = flow_cache(self.out, self.data)
+            else:
+                cache = FeatureCache(self.out, self.backbone, self.data, preprocess=pre, preprocess_id=pid,
+                                     source=source)
             t0 = time.perf_counter()
             n = cache.build(window_needs(ds), progress=self.cfg.progress)
             if n:

@@ -9,6 +9,8 @@ cnn-mstcn/both                 the paper's network: branch kernels 5,5, absolute
   +rel                         window-relative inputs: each frame's features beside their change since the
                                window's first frame
   +change                      GelSight change images (rig.gelsight_change) into the backbone, not raw frames
+  +flow                        GelSight marker flow since the grasp's first frame (rig.gelsight_flow), pooled on
+                               a grid, instead of backbone features of the GelSight frames
   +cw                          class-weighted cross-entropy (inverse class frequency of the train windows)
 ```
 
@@ -35,7 +37,7 @@ SELECTED = "selected by validation"
 LATE_PREFIX = "late:"
 LATE_GAINS = (0.0, 0.25, 0.5, 1.0)
 OPTIONS = {"k35": "kernels 3,5", "rel": "window-relative inputs", "change": "GelSight change images",
-           "cw": "class weights"}
+           "flow": "GelSight marker flow", "cw": "class weights"}
 PAPER_KERNELS = (5, 5)
 
 
@@ -61,6 +63,8 @@ class TrainedRow:
         """The feature-cache source of the GelSight frames (None: no tactile input)."""
         if self.modality == "visual":
             return None
+        if "flow" in self.options:
+            return "tactile_flow"
         return "tactile_change" if "change" in self.options else "tactile_color"
 
     @property
@@ -103,8 +107,10 @@ def parse_row(name: str):
     if bad or len(set(opts)) != len(opts):
         raise UserError(f"row {name!r}: unknown or repeated option(s) {', '.join(bad or opts)} "
                         f"(options: {', '.join(f'+{o} ({d})' for o, d in OPTIONS.items())})")
-    if modality == "visual" and "change" in opts:
-        raise UserError(f"row {name!r}: +change is about GelSight frames; a visual-only row has none")
+    if modality == "visual" and ("change" in opts or "flow" in opts):
+        raise UserError(f"row {name!r}: +change and +flow are about GelSight frames; a visual-only row has none")
+    if "change" in opts and "flow" in opts:
+        raise UserError(f"row {name!r}: +change and +flow are two inputs for the GelSight branch; choose one")
     canonical = base + "".join(f"+{o}" for o in OPTIONS if o in opts)
     return TrainedRow(canonical, model, modality, tuple(o for o in OPTIONS if o in opts))
 

@@ -29,12 +29,14 @@ import numpy as np
 import torch
 
 from rig.gelsight_change import tactile_change
+from rig.gelsight_flow import flow_features
 
 CACHE_DIR = "cache"
 # Which frames of a trial go through the backbone: the colour camera, optical tactile frames (a GelSight;
 # Trial.tactile_image), or their change since the grasp's first frame (rig.gelsight_change), each with its own
 # cache key. A value is a Trial method name or a function (trial, frame) -> RGB image.
-IMAGE_SOURCES = {"color": "image", "tactile_color": "tactile_image", "tactile_change": tactile_change}
+IMAGE_SOURCES = {"color": "image", "tactile_color": "tactile_image", "tactile_change": tactile_change,
+                 "tactile_flow": flow_features}    # marker flow: vectors for rig.gelsight_flow's FlowExtractor
 
 
 def _safe(text: str) -> str:

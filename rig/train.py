@@ -44,6 +44,8 @@ from torch import nn
 from rig.compute_device import DEFAULT_DEVICE, pick_device
 from rig.datasets import Dataset, load_dataset, tactile_handler, trial_frames
 from rig.errors import UserError
+from rig.gelsight_flow import FEATURE_DIM as FLOW_DIM
+from rig.gelsight_flow import FLOW_PREPROCESS_ID, FLOW_SOURCE, FlowExtractor, flow_preprocess
 
 DEFAULT_LR = 1e-3
 DEFAULT_EPOCHS = 20
@@ -73,7 +75,8 @@ class TrainConfig:
     fusion_kernels: list[int] = field(default_factory=lambda: [3, 3])
     relative: bool = True
     tactile_source: str | None = None    # optical tactile: the rig.features source of its frames (None: the
-                                         # raw frames, "tactile_color"; "tactile_change": minus the first frame)
+                                         # raw frames, "tactile_color"; "tactile_change": minus the first frame;
+                                         # "tactile_flow": marker flow, rig.gelsight_flow)
     class_weights: bool = False          # cross-entropy weighted by the inverse class frequency of train
     weight_decay: float = 0.0
     resume: bool = False
@@ -369,7 +372,8 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
         spec = model_spec(arch=cfg.model, modality=cfg.modality,
                           visual_dim=int(backbone.feature_dim) if uses_visual else None,
                           n_sensors=len(ds.sensors), tactile_kind="optical" if tactile_source else "array",
-                          tactile_dim=int(backbone.feature_dim) if tactile_source else None,
+                          tactile_dim=(FLOW_DIM if tactile_source == FLOW_SOURCE else int(backbone.feature_dim))
+                          if tactile_source else None,
                           visual_kernels=list(cfg.kernels), fusion_kernels=list(cfg.fusion_kernels),
                           relative=cfg.relative)
         _seed_all(cfg.seed)
@@ -411,7 +415,12 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
     if uses_visual:
         cache = prepare_features(ds, backbone, ctx, progress=cfg.progress, batch_size=cfg.feature_batch,
                                  preprocess=preprocess, preprocess_id=preprocess_id, splits=("train", "val"))
-    if tactile_source:
+    if tactile_source == FLOW_SOURCE:      # marker flow: its own extractor instead of the image backbone
+        tactile_cache = prepare_features(ds, FlowExtractor(), ctx, progress=cfg.progress,
+                                         batch_size=cfg.feature_batch, preprocess=flow_preprocess,
+                                         preprocess_id=FLOW_PREPROCESS_ID, splits=("train", "val"),
+                                         source=tactile_source)
+    elif tactile_source:
         tactile_cache = prepare_features(ds, backbone, ctx, progress=cfg.progress, batch_size=cfg.feature_batch,
                                          preprocess=preprocess, preprocess_id=preprocess_id,
                                          splits=("train", "val"), source=tactile_source)

@@ -16,6 +16,7 @@ from protocols.trial_files import TrialWriter, trial_name
 from rig.errors import UserError
 from rig.experiment import ExperimentConfig, ablation, fold_plan, run_experiment, t_interval
 from rig.experiment_rows import SELECTED, late_fusion, parse_row, select_by_validation
+from rig.gelsight_flow import FEATURE_DIM, GRID, FlowExtractor, flow_features
 from tests.conftest_learning import TinyBackbone, tiny_preprocess
 
 TINY = {"preprocess": tiny_preprocess, "preprocess_id": "tiny"}
@@ -103,10 +104,12 @@ def test_row_names_parse_to_their_training_options_and_bad_ones_are_refused():
     paper = parse_row("cnn-mstcn/both")
     assert (paper.kernels, paper.relative, paper.tactile_source) == ([5, 5], False, "tactile_color")
     assert parse_row(VISUAL).tactile_source is None and parse_row("cnn-lstm/tactile+cw").class_weights
+    assert parse_row("cnn-mstcn/both+flow").tactile_source == "tactile_flow"
     late = parse_row(LATE)
     assert (late.tactile.name, late.visual.name) == (TACTILE, VISUAL)
     for bad, why in [("cnn-mstcn/both+k7", "unknown"), ("cnn-mstcn/both+rel+rel", "repeated"),
                      ("resnet/both", "MODEL/MODALITY"), ("cnn-mstcn/visual+change", "GelSight"),
+                     ("cnn-mstcn/both+change+flow", "choose one"),
                      (f"late:{VISUAL}&{TACTILE}", "tactile-only row, then a visual-only")]:
         with pytest.raises(UserError, match=why):
             parse_row(bad)
@@ -288,8 +291,8 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
                 os.symlink(f, src / obj / folder.name / f.name)
         (src / f"{obj}_result.dat").write_text((SAMPLE / "data" / "object001_result.dat").read_text())
     assert _cli(["import", "li2018", str(tmp_path / "src"), "--data", str(tmp_path / "data")], monkeypatch) == 0
-    rows = [SELECTED, "cnn-mstcn/both", "cnn-lstm/both+rel+change", "cnn-lstm/tactile+change", "cnn-lstm/visual",
-            "late:cnn-lstm/tactile+change&cnn-lstm/visual"]
+    rows = [SELECTED, "cnn-mstcn/both", "cnn-lstm/both+rel+change", "cnn-lstm/tactile+flow", "cnn-lstm/visual",
+            "late:cnn-lstm/tactile+flow&cnn-lstm/visual"]
     argv = ["experiment", "li2018", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "exp"),
             "--epochs", "1", "--rows", ",".join(rows), "--no-progress"]
     assert _cli(argv, monkeypatch) == 0
@@ -297,6 +300,38 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
     assert [r["row"] for r in saved["rows"]] == rows and saved["default"] == SELECTED
     assert all(r["pooled"]["n"] == 3 * 2 * 14 for r in saved["rows"])     # 2 grasps x 14 windows per fold
     assert set(saved["rows"][0]["chosen"].values()) <= set(saved["settings"]["candidates"])
+    flow = FlowExtractor().name
+    flow_dirs = [p for p in (tmp_path / "exp" / "cache").iterdir() if p.name.startswith(flow)]
+    assert len(flow_dirs) == 1 and len(list(flow_dirs[0].glob("*.npz"))) == 3 * 2
+    with np.load(next(flow_dirs[0].glob("*.npz"))) as z:
+        assert z["features"].shape == (21, FEATURE_DIM) and np.isfinite(z["features"]).all()
     capsys.readouterr()
     assert _cli(argv, monkeypatch) == 0                                 # a rerun trains nothing
     assert "test accuracy" not in capsys.readouterr().err
+
+
+class _ShiftedGel:
+    """A stand-in trial whose GelSight frame k is a dotted texture shifted k pixels right (640x480)."""
+
+    valid_frames = (0, 3)
+
+    def __init__(self):
+        import cv2
+        rng = np.random.default_rng(0)
+        base = np.full((480, 700), 200, np.uint8)
+        for y, x in rng.integers(0, [480, 700], size=(900, 2)):
+            cv2.circle(base, (int(x), int(y)), 4, 30, -1)
+        self.base = cv2.GaussianBlur(base, (7, 7), 2)
+
+    def tactile_image(self, k: int) -> np.ndarray:
+        grey = self.base[:, 40 - 4 * k: 680 - 4 * k]
+        return np.repeat(grey[:, :, None], 3, axis=2)
+
+
+def test_marker_flow_measures_the_gels_displacement():
+    trial = _ShiftedGel()
+    assert np.abs(flow_features(trial, 0)).max() < 0.01                   # the first frame is the reference
+    f = flow_features(trial, 2).reshape(4, GRID * GRID)                    # dx, dy, |flow|, grey change per cell
+    # 8 px at 640 wide = 2 px at the flow's 160: every cell moves right by about 2, not up or down
+    assert np.all(np.abs(f[0] - 2.0) < 0.5) and np.all(np.abs(f[1]) < 0.3) and np.all(f[3] > 0)
+    assert f.shape == (4, FEATURE_DIM // 4)
