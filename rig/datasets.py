@@ -525,8 +525,10 @@ def load_dataset(path) -> Dataset:
     except FileNotFoundError:
         raise UserError(f"dataset {root} not found (no {MANIFEST_NAME}; build it with `rig dataset build`)") \
             from None
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:     # a torn or foreign file
         raise UserError(f"{mpath} is not valid JSON ({exc}); rebuild it with `rig dataset build`") from None
+    if not isinstance(manifest, dict):
+        raise UserError(f"{mpath} is not a rig dataset manifest (a JSON object); rebuild it with `rig dataset build`")
     if manifest.get("format") != MANIFEST_FORMAT or manifest.get("version") != MANIFEST_VERSION:
         raise UserError(f"{mpath} is not a rig dataset manifest of version {MANIFEST_VERSION}; rebuild it")
     manifest["labels"] = {int(k): v for k, v in manifest.get("labels", LABEL_NAMES).items()}

@@ -60,8 +60,8 @@ def read_run_config(run: Path) -> dict:
         return json.loads(path.read_text())
     except FileNotFoundError:
         raise UserError(f"no run at {run} (no config.json): train one with `rig train --out {run}`") from None
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{path} is not valid JSON ({exc})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:     # a torn or foreign file
+        raise UserError(f"{path} is not valid JSON ({exc}); retrain the run") from None
 
 
 def _load_model(run: Path, config: dict):

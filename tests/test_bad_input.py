@@ -418,6 +418,14 @@ def test_dataset_build_refuses_a_damaged_meta_naming_the_key(tmp_path, capsys, k
     assert not (tmp_path / "ds").exists()
 
 
+@pytest.mark.parametrize("body", [b"[]", b'{"format": "rig-dataset", "note": "caf\xe9"}'])
+def test_dataset_info_over_a_damaged_manifest(tmp_path, capsys, body):
+    (tmp_path / "ds").mkdir()
+    (tmp_path / "ds" / "manifest.json").write_bytes(body)
+    assert _rig("dataset", "info", "--dataset", tmp_path / "ds") == 2
+    _one_error_line(capsys, str(tmp_path / "ds" / "manifest.json"), "rebuild it")
+
+
 # ---------------------------------------------------------------------------------------------------- train
 
 def test_train_resume_over_a_last_pt_of_another_architecture(tmp_path, capsys, learn_data):
