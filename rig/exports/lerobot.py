@@ -275,10 +275,13 @@ def _select(data_dir: Path, objects: list[str] | None, include_calibration: bool
     keep = []
     for t in trials:
         if t.tactile_kind != "array":
-            skipped["optical tactile data (no taxel array)"] = skipped.get(
-                "optical tactile data (no taxel array)", 0) + 1
+            why = "optical tactile data (no taxel array)"
+        elif int(t.tactile_info.get("sensors", TACTILE_SHAPE[0])) != TACTILE_SHAPE[0]:
+            why = f"not {TACTILE_SHAPE[0]} tactile sensors (a LeRobot feature has one shape)"
         else:
             keep.append(t)
+            continue
+        skipped[why] = skipped.get(why, 0) + 1
     if not keep:
         raise UserError(f"no completed trials with taxel data under {data_dir}"
                         + (f" for {', '.join(objects)}" if objects else "") + "; record some with rig collect")
