@@ -146,8 +146,9 @@ def test_a_client_receives_camera_tactile_and_p_slip_during_a_collection(tmp_pat
     assert len(trials) >= 2
     sent = int(line.split(": ")[1].split(" frames")[0])
     dropped = int(line.split("sent, ")[1].split(" dropped")[0])
+    idle = int(line.split("viewer, ")[1].split(" while")[0])
     # (the queue also carries monitor records and trial starts, so drops bound the frames not sent)
-    assert sent + dropped >= sum(t.n_frames for t in trials) >= sent
+    assert sent + idle + dropped >= sum(t.n_frames for t in trials) >= sent > 0
     # Nothing the recording keeps was lost: the sync report is as clean as a collection without the view has
     # it on the simulated rig (whose clock waits for the readers): every frame received, none dropped or
     # duplicated, no listener removed, no subscriber queue overflowed.
@@ -192,7 +193,7 @@ def test_a_slow_viewer_costs_counted_drops_never_a_wait():
     # Waiting for this viewer would take 150 x 20 ms = 3 s; the hand-overs returned at once instead.
     assert handing < 1.5
     assert view.dropped > 100                        # most frames were too many for this viewer
-    assert view.frames_sent + view.dropped == 150 + 1 - (1 if view._trial else 0)
+    assert view.frames_idle + view.frames_sent + view.dropped == 150 + 1 - (1 if view._trial else 0)
     assert not view.errors
 
 

@@ -351,8 +351,9 @@ def build_report(data_dir: Path | str, out_dir: Path | str, objects: list[str] |
             f'{datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")} by <code>rig report</code> from the '
             f'trial files (nothing here is data: make it again at any time).</p>']
     body.append("<ul>" + "".join(f'<li><a href="#{html.escape(g.name)}">{html.escape(g.name)}</a>: '
-                                 f'{len(g.trials)} trials, {sum(1 for t in g.trials if why_flagged(t))} flagged'
-                                 f'</li>' for g in groups) + "</ul>")
+                                 f'{len(g.trials)} trials, {len(g.attempts)} calibration attempts, '
+                                 f'{sum(1 for t in g.attempts + g.trials if why_flagged(t))} flagged</li>'
+                                 for g in groups) + "</ul>")
     for g in groups:
         info = registry.get(g.name)
         say(f"{g.name}: figures")

@@ -125,9 +125,13 @@ def _title(trial: Trial) -> str:
 
 # --------------------------------------------------------------------------------------------- the figure
 def _shade_phases(ax, t: np.ndarray, spans: list[tuple[int, int, str]]) -> None:
+    """Each phase from halfway after the previous phase's last frame to halfway before the next one's first
+    (frame intervals are not even on a loaded host, so a fixed half-interval would leave gaps)."""
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 1 / 30
-    for first, last, name in spans:
-        ax.axvspan(t[first] - dt / 2, t[last] + dt / 2, color=PHASE_COLORS.get(name, "#f0f0f0"), alpha=0.6, lw=0)
+    for k, (first, last, name) in enumerate(spans):
+        lo = t[first] - dt / 2 if k == 0 else (t[spans[k - 1][1]] + t[first]) / 2
+        hi = t[last] + dt / 2 if k == len(spans) - 1 else (t[last] + t[spans[k + 1][0]]) / 2
+        ax.axvspan(lo, hi, color=PHASE_COLORS.get(name, "#f0f0f0"), alpha=0.6, lw=0)
 
 
 SLOT_W, SLOT_H, THUMB_W = 340, 240, 320      # strip geometry in pixels: one slot per moment
@@ -293,11 +297,12 @@ def render_sheet(trial: Trial, n_moments: int = 7):
                 p = np.array([np.nan if r["p_slip"] is None else r["p_slip"] for r in monitor
                               if r["frame"] is not None and r["frame"] < n])
                 ax.plot(t[fr], p, color="#a50f15", lw=1.2)
-                slip = [r["frame"] for r in monitor if r.get("slip") and r["frame"] is not None and r["frame"] < n]
-                if slip:
-                    ax.plot(t[slip], [1.02] * len(slip), "v", color="#a50f15", ms=4, label="slip decision")
-                    ax.legend(fontsize=7, loc="upper left", framealpha=0.8)
-                ax.set_ylim(-0.02, 1.08)
+                slip = np.array([bool(r.get("slip")) for r in monitor if r["frame"] is not None and r["frame"] < n])
+                if slip.any():                   # the decision as a band along the top, frame by frame
+                    ax.fill_between(t[fr], 1.02, 1.1, where=slip, step="mid", color="#a50f15", lw=0,
+                                    label="slip decision")
+                    ax.legend(fontsize=7, loc="lower left", framealpha=0.8)
+                ax.set_ylim(-0.02, 1.12)
             ax.set_ylabel("p(slip)", fontsize=8)
         ax.tick_params(labelsize=7)
         if r < len(series) - 1:

@@ -104,14 +104,15 @@ class FoxgloveView(Hooks):
         self.name = name
         self.n_sensors = n_sensors
         self.queue = Subscription(queue_size)
-        self.frames_sent = 0
+        self.frames_sent = 0                 # frames sent to at least one subscribed client
         self.records_sent = 0
-        self.frames_idle = 0                 # frames nobody was subscribed to (not built, not counted as drops)
+        self.frames_idle = 0                 # frames while no client subscribed (not built, not drops)
         self.errors: list[str] = []
         self.server = None
         self._context = None
         self._channels: ChannelSet | None = None
         self._by_topic: dict = {}
+        self._frame_topics: list[str] = []
         self._last_t = 0.0                   # capture time of the newest frame sent (the status's log time)
         self._status = None
         self._thread: threading.Thread | None = None
@@ -153,6 +154,7 @@ class FoxgloveView(Hooks):
         topics += [(TOPIC_TACTILE_READING, SCHEMA_TACTILE_READING), (TOPIC_STATE, SCHEMA_STATE),
                    (TOPIC_MONITOR, SCHEMA_MONITOR), (TOPIC_TRIAL, SCHEMA_TRIAL)]
         self._by_topic = {topic: self._channels.channel(topic, schema) for topic, schema in topics}
+        self._frame_topics = [topic for topic, _ in topics if topic not in (TOPIC_MONITOR, TOPIC_TRIAL)]
         self._status = foxglove.Channel(TOPIC_STATUS, message_encoding="json", context=self._context,
                                         schema=foxglove.Schema(name=STATUS_SCHEMA["title"], encoding="jsonschema",
                                                                data=json.dumps(STATUS_SCHEMA).encode()))
@@ -181,7 +183,8 @@ class FoxgloveView(Hooks):
 
     def summary_line(self) -> str:
         return (f"live view {self.url}: {self.frames_sent} frames and {self.records_sent} monitor records sent, "
-                f"{self.dropped} dropped for a slow viewer" + (f"; errors: {self.errors[0]}" if self.errors else ""))
+                f"{self.dropped} dropped for a slow viewer, {self.frames_idle} while nobody watched"
+                + (f"; errors: {self.errors[0]}" if self.errors else ""))
 
     # ---------------------------------------------------------------------------------------- producers
     def on_trial_start(self, ctx: TrialContext) -> None:
@@ -252,6 +255,9 @@ class FoxgloveView(Hooks):
     def _send(self, item) -> None:
         if isinstance(item, _Frame):
             live = item.live
+            if not any(self._has_sinks(topic) for topic in self._frame_topics):
+                self.frames_idle += 1            # nobody watches: nothing to build
+                return
             jpeg = None
             if live.frame.image is not None and self._has_sinks(TOPIC_CAMERA):
                 jpeg = encode_live_jpeg(live.frame.image)
