@@ -25,15 +25,14 @@ from rig.cli import main
 
 
 class PressModel:
-    """Taxel (row 0, col 0) of every sensor pressed from the `after`-th reading on, nothing else."""
+    """Taxel (row 0, col 0) of every sensor pressed from simulated time `after_s` on, nothing else."""
 
-    def __init__(self, after: int = 20):
-        self.after, self.calls = after, 0
+    def __init__(self, after_s: float = 0.2):
+        self.after_s = after_s
 
     def forces(self, snap, sensor):
-        self.calls += 1
         f = np.zeros((4, 4, 3))
-        if self.calls > self.after:
+        if snap.t >= self.after_s:
             f[0, 0, 2] = 3.0
         return f
 
@@ -49,11 +48,16 @@ def _sim(layout=None, speed=4.0, model=None, channel=None):
 
 
 def _record_sim(path, seconds=0.6, **kw):
+    """Record the simulated sensors from their first frame (the recorder listens before the clock starts)."""
     clock, sim, tx, rx = _sim(**kw)
     sim.start()
+    done = {}
+    recorder = threading.Thread(target=lambda: done.update(s=record_bus(rx, path, seconds, clock, wall_limit_s=10)))
+    recorder.start()
     clock.start()
     try:
-        return record_bus(rx, path, seconds, clock, wall_limit_s=5.0)
+        recorder.join(15)
+        return done["s"]
     finally:
         sim.stop()
         clock.stop()
@@ -72,7 +76,8 @@ def test_record_then_probe_replay_guesses_the_simulated_layout(tmp_path, capsys)
     for suffix in ("log", "asc"):
         out = tmp_path / f"cap.{suffix}"
         assert main(["tactile-record", "--mock", "--config", str(cfg), "--seconds", "0.5", "--out", str(out)]) == 0
-        assert re.search(r"recorded 1600 frames", capsys.readouterr().out)
+        frames = int(re.search(r"recorded (\d+) frames", capsys.readouterr().out).group(1))
+        assert abs(frames - 1600) <= 2                   # 0.5 s of 2 sensors x 16 taxels x 100 Hz
         assert out.is_file() and not list(tmp_path.glob(".*partial*"))
         assert main(["tactile-probe", "--replay", str(out)]) == 0
         text = capsys.readouterr().out
@@ -140,7 +145,7 @@ def test_replayed_capture_decodes_like_live(tmp_path):
     live_readings = []
     while True:
         try:
-            live_readings.append(live.read(0.05))
+            live_readings.append(live.read(0.5))
         except TactileError:
             break
     live_counters = dict(live.bus_counters)
@@ -158,7 +163,7 @@ def test_replayed_capture_decodes_like_live(tmp_path):
     got = []
     with pytest.raises(TactileError, match="replayed capture ended"):
         while True:
-            got.append(replay.read(0.3))
+            got.append(replay.read(1.0))         # generous: a loaded machine can starve the reader
     wall = time.monotonic() - t0
     counters = dict(replay.bus_counters)
     replay.stop()

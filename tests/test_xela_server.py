@@ -112,9 +112,13 @@ def test_a_stalled_server_is_reported_as_silence(served, fault, why):
     c = client()
     _drain(c, 10)
     getattr(server, fault)(True)
-    with pytest.raises(TactileError, match=f"stalled: .*{why}"):
-        while True:
-            c.read(0.3)
+    message, deadline = "", time.monotonic() + 5.0
+    while "stalled" not in message and time.monotonic() < deadline:
+        try:
+            c.read(0.3)                                  # what was queued before the stall, then silence
+        except TactileError as exc:
+            message = str(exc)
+    assert re.search(f"server is stalled: .*{why}", message), message
     assert c.counters["repeated"] >= 5
     getattr(server, fault)(False)
     s = c.read(1.0)
@@ -124,20 +128,19 @@ def test_a_stalled_server_is_reported_as_silence(served, fault, why):
 def test_a_server_restart_is_survived(served):
     sim, server, client, _ = served
     c = client()
-    _drain(c, 10)
+    before = _drain(c, 10)[-1]
     port = server.port
     server.restart(0.4)
-    t0 = time.monotonic()
-    s = None
-    while time.monotonic() - t0 < 5.0:
+    deadline = time.monotonic() + 5.0
+    while c.counters["connects"] < 2 and time.monotonic() < deadline:
         try:
-            s = c.read(0.5)
-            break
+            c.read(0.2)                                  # readings queued before the restart, then silence
         except TactileError as exc:
-            assert "not connected" in str(exc) or "stopped" in str(exc)
-    assert s is not None and server.port == port
-    assert c.counters["disconnects"] >= 1 and c.counters["connects"] >= 2 and c.counters["welcome"] == 2
-    for s in _drain(c, 20):
+            assert "not connected" in str(exc) or "stream stopped" in str(exc)
+    assert server.port == port and c.counters["disconnects"] >= 1 and c.counters["connects"] >= 2
+    after = _drain(c, 20)
+    assert c.counters["welcome"] == 2 and after[0].t_device_ms > before.t_device_ms
+    for s in after:
         np.testing.assert_array_equal(s.xyz.reshape(16, 3), _sent(sim, s))
 
 
