@@ -160,6 +160,20 @@ def test_a_client_receives_camera_tactile_and_p_slip_during_a_collection(tmp_pat
         assert (t.path / "monitor.csv").exists()
 
 
+def test_rig_monitor_serves_its_live_run_with_p_slip(tmp_path, capsys):
+    run = _tiny_run(tmp_path / "run")
+    port = _free_port()
+    client = FoxgloveClient(f"ws://127.0.0.1:{port}", deadline_s=90)
+    client.start()
+    code = main(["monitor", "--model", str(run), "--mock", "--sim-speed", "max", "--seconds", "0.5",
+                 "--isolation", "thread", "--threads", "1", "--view", "--view-port", str(port)])
+    client.stop.set()
+    client.join(timeout=5)
+    assert code == 0, capsys.readouterr()
+    assert client.counts[TOPIC_MONITOR] > 0 and client.counts[TOPIC_CAMERA] > 0, dict(client.counts)
+    assert json.loads(client.last["/trial"])["trial"] == "live"
+
+
 def _live_frame(i: int) -> LiveFrame:
     image = np.full((48, 64, 3), i % 255, np.uint8)
     frame = ColorFrame(t_host=i / 30, t_device_ms=i * 33.3, seq=i, image=image)
