@@ -508,6 +508,11 @@ def _check_meta_values(meta_path: Path, meta: dict) -> None:
     flags = meta.get("flags")
     if flags is not None and not isinstance(flags, list):
         raise TrialFormatError(f"{meta_path}: flags = {flags!r}: expected a list; {fix}")
+    if meta.get("sync") is not None and not isinstance(meta["sync"], dict):
+        raise TrialFormatError(f"{meta_path}: sync = {meta['sync']!r}: expected an object; {fix}")
+    width = meta.get("commanded_width_mm")
+    if width is not None and (isinstance(width, bool) or not isinstance(width, (int, float))):
+        raise TrialFormatError(f"{meta_path}: commanded_width_mm = {width!r}: expected a width in mm; {fix}")
 
 
 def _check_tactile_meta(meta_path: Path, tactile) -> None:

@@ -297,7 +297,8 @@ def test_resume_with_more_trials_than_the_plan_says_so(tmp_path, capsys, data, f
     assert _snapshot(tmp_path) == before
 
 
-@pytest.mark.parametrize("key, value", [("label", "stable"), ("valid_frames", "all"), ("valid_frames", [9, 3])])
+@pytest.mark.parametrize("key, value", [("label", "stable"), ("valid_frames", "all"), ("valid_frames", [9, 3]),
+                                        ("sync", []), ("commanded_width_mm", "wide")])
 def test_a_completed_trial_with_a_damaged_meta_is_refused_and_left_alone(tmp_path, capsys, data, fake_rig, key,
                                                                           value):
     _session(data, _plan(2))
