@@ -2,11 +2,11 @@
 as a bus, so a capture can be kept, attached to a bug report, probed, or read by the driver as if it were live.
 
 Recording (`record_bus`) writes through python-can's own writers (`can.Logger` picks one by the suffix:
-candump `.log`, Vector `.asc`, `.blf`, `.csv`, `.trc`). It writes every frame, error and remote frames included,
+candump `.log`, Vector `.asc`, `.blf`, `.csv`, `.trc`, SQLite `.db`). It writes every frame, error and remote frames included,
 with the bus's own timestamps, into a hidden `.partial` file next to the target, renamed into place only when
 the capture is complete: an interrupted recording never leaves a file that looks whole.
 
-Playback (`ReplayBus`) is a python-can bus (a `can.BusABC`) over `can.LogReader`, so the XELA driver's own bus
+Playback (`ReplayBus`) is a python-can bus (a `can.BusABC`) over `can.LogReader` (any format it reads), so the XELA driver's own bus
 code path runs unchanged: its reader thread calls `recv(timeout)` and gets the capture's frames with their
 original timestamps, paced at the original timing (frame k comes out at start + (t_k - t_0) / speed of wall
 time). `recv` never waits past its timeout: a long pause in the capture is a silent bus, as it was when
@@ -24,7 +24,7 @@ import can
 from drivers.clock import HOST_CLOCK
 from drivers.errors import TactileError
 
-CAPTURE_SUFFIXES = (".log", ".asc", ".blf", ".csv", ".trc")
+CAPTURE_SUFFIXES = (".log", ".asc", ".blf", ".csv", ".trc", ".db")    # written here and read back by python-can
 
 
 def _check_suffix(path: Path) -> None:
@@ -33,21 +33,27 @@ def _check_suffix(path: Path) -> None:
                            f"Vector .asc are the usual ones)")
 
 
+def open_capture(path: str | os.PathLike):
+    """can.LogReader over a capture in any format it reads (including .mf4 with asammdf, and .gz), or
+    TactileError saying what is wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise TactileError(f"CAN capture {path} not found (record one with `rig tactile-record --out {path}`)")
+    try:
+        return can.LogReader(str(path))
+    except Exception as exc:            # a python-can reader raises whatever its format parser raises
+        raise TactileError(f"cannot read the CAN capture {path}: {exc}") from None
+
+
 class ReplayBus(can.BusABC):
     """A capture file played back as a receive-only CAN bus with its original timing."""
 
     def __init__(self, channel: str, speed: float = 1.0, **kwargs):
         path = Path(channel)
-        _check_suffix(path)
-        if not path.is_file():
-            raise TactileError(f"CAN capture {path} not found (record one with `rig tactile-record --out {path}`)")
         if not speed > 0:
             raise TactileError(f"replay speed must be > 0 (got {speed})")
-        try:
-            self._reader = can.LogReader(str(path))
-            self._messages = iter(self._reader)
-        except Exception as exc:            # a python-can reader raises whatever its format parser raises
-            raise TactileError(f"cannot read the CAN capture {path}: {exc}") from None
+        self._reader = open_capture(path)
+        self._messages = iter(self._reader)
         self.path = path
         self.speed = float(speed)
         self.channel_info = f"replay of {path.name}"

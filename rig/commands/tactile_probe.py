@@ -6,16 +6,15 @@ decoder. uSPa44 and XR1844 share their IDs; the probe says when only a press tel
 heard.
 
 With --mock it listens to the simulated sensors (in the configured layout) on a virtual bus; with --replay it
-reads the capture file at once (any format python-can reads), without replaying its timing.
+reads the capture file at once (any format can.LogReader reads), without replaying its timing.
 """
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-import can
-
-from drivers.xela_capture import CAPTURE_SUFFIXES
+from drivers.errors import TactileError
+from drivers.xela_capture import open_capture
 from drivers.xela_layout import XelaLayout
 from drivers.xela_probe import probe_bus, probe_messages
 from rig.commands.tactile_common import check_seconds, configured_bus, simulated_bus, wall_limit
@@ -65,11 +64,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _probe_file(path: Path, pressed):
-    if path.suffix.lower() not in CAPTURE_SUFFIXES:
-        raise UserError(f"--replay {path}: a capture ends in {', '.join(CAPTURE_SUFFIXES)}")
-    if not path.is_file():
-        raise UserError(f"--replay {path}: no such file (record one with `rig tactile-record --out {path}`)")
-    reader = can.LogReader(str(path))
+    try:
+        reader = open_capture(path)
+    except TactileError as exc:
+        raise UserError(f"--replay: {exc}") from None
     try:
         return probe_messages(reader, f"capture {path}", pressed=pressed)
     except Exception as exc:                # python-can's parsers raise what they raise on a damaged file

@@ -1,7 +1,7 @@
 """`rig tactile-record --seconds N --out FILE [--config FILE] [--mock]`: keep what is on the XELA CAN bus in a
-standard python-can log file (candump `.log`, Vector `.asc`, `.blf`, `.csv`, `.trc`, chosen by the suffix), to
-probe later (`rig tactile-probe --replay FILE`), to replay through the driver (`[tactile] interface = "replay"`)
-or to attach to a bug report. Every frame is kept, error frames included, with the bus's timestamps. The file
+standard python-can log file (candump `.log`, Vector `.asc`, `.blf`, `.csv`, `.trc`, `.db`, chosen by the
+suffix), to probe later (`rig tactile-probe --replay FILE`), to replay through the driver
+(`[tactile] interface = "replay"`) or to attach to a bug report. Every frame is kept, error frames included, with the bus's timestamps. The file
 appears only when the capture is complete. Exit status 1 when nothing was heard.
 """
 from __future__ import annotations
@@ -18,8 +18,8 @@ def register(sub) -> None:
     p = sub.add_parser("tactile-record", help="record the XELA CAN bus into a candump/ASC capture file")
     p.add_argument("--config", default=None, help="rig config TOML (default: built-in defaults)")
     p.add_argument("--seconds", type=float, default=5.0, help="how long to record (default 5)")
-    p.add_argument("--out", required=True, metavar="FILE", help="capture file: .log (candump), .asc, .blf, .csv "
-                                                                 "or .trc")
+    p.add_argument("--out", required=True, metavar="FILE", help="capture file: .log (candump), .asc, .blf, .csv, "
+                                                                 ".trc or .db")
     p.add_argument("--mock", action="store_true", help="record the simulated sensors on a virtual bus")
     p.set_defaults(handler=run)
 
