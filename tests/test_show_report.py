@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from protocols.registry import ObjectInfo, save_registry
-from protocols.trial_files import list_trials, read_trial
+from protocols.trial_files import TrialWriter, list_trials, read_trial
 from rig.cli import main
 from tests.conftest_learning import make_trial
 
@@ -67,6 +67,22 @@ def _data(tmp_path: Path) -> Path:
                                             "tolerance": 0.5, "converged": True}),
                          "box": ObjectInfo("box", "prism", 65.0, 300.0, 61.0)})
     return data
+
+
+def test_show_draws_an_imported_optical_trial_without_phases_or_arm_state(tmp_path):
+    """A GelSight trial as `rig import li2018` writes one: optical tactile frames, no phases, no gripper or z."""
+    writer = TrialWriter(tmp_path / "data" / "li" / "trial_000")
+    rows = []
+    for i in range(12):
+        writer.add_frame(i, np.full((48, 64, 3), 20 * i, np.uint8))
+        writer.add_tactile_frame(i, np.full((40, 40, 3), 200 - 10 * i, np.uint8))
+        rows.append({"frame": i, "t": i / 30, "cam_seq": i, "cam_t_device_ms": i * 33.3, "phase": "",
+                     "gripper_mm": float("nan"), "z_mm": float("nan")})
+    writer.write_frames(rows)
+    trial = writer.commit({"object": "li", "trial": 0, "label": 1, "valid_frames": [0, 11], "backend": "li2018",
+                           "tactile": {"kind": "optical", "size": [40, 40]}})
+    assert main(["show", str(trial), "--out", str(tmp_path / "li.png")]) == 0
+    _valid_png(tmp_path / "li.png")
 
 
 def _digest(folder: Path) -> dict:

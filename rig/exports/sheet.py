@@ -112,7 +112,8 @@ def _title(trial: Trial) -> str:
     c = m.get("critical_width_mm")
     if c is not None:
         parts.append(f"critical {c:.2f} mm")
-    parts.append(f"label {LABEL_NAMES.get(trial.label, trial.label)} ({m.get('label_source', '?')})")
+    parts.append(f"label {LABEL_NAMES.get(trial.label, trial.label)}"
+                 + (f" ({m['label_source']})" if m.get("label_source") else ""))
     ev = trial.evidence_label
     if ev is not None:
         disp = (m.get("evidence") or {}).get("image_displacement_mm")
@@ -150,12 +151,13 @@ def _strip_axes(ax, k: int, ylabel: str) -> None:
 
 
 def _image_slot(ax, j: int, image: np.ndarray, edge: str | None = None) -> None:
-    x0 = j * SLOT_W + (SLOT_W - THUMB_W) / 2
-    h = THUMB_W * image.shape[0] / image.shape[1]
+    scale = min(THUMB_W / image.shape[1], SLOT_H / image.shape[0])      # fit the slot, keep the aspect
+    w, h = image.shape[1] * scale, image.shape[0] * scale
+    x0 = j * SLOT_W + (SLOT_W - w) / 2
     y0 = (SLOT_H - h) / 2
-    ax.imshow(image, extent=(x0, x0 + THUMB_W, y0 + h, y0), interpolation="antialiased")
+    ax.imshow(image, extent=(x0, x0 + w, y0 + h, y0), interpolation="antialiased")
     if edge is not None:
-        ax.add_patch(Rectangle((x0, y0), THUMB_W, h, fill=False, edgecolor=edge, linewidth=3))
+        ax.add_patch(Rectangle((x0, y0), w, h, fill=False, edgecolor=edge, linewidth=3))
 
 
 def _tactile_slot(ax, j: int, delta: np.ndarray, vmax: float, shear_scale: float, cmap):
@@ -213,8 +215,8 @@ def render_sheet(trial: Trial, n_moments: int = 7):
     _strip_axes(ax, k, "camera")
     for j, i in enumerate(moments):
         _image_slot(ax, j, trial.image(i), PHASE_COLORS.get(phases[i], "#999999"))
-        ax.text((j + 0.5) * SLOT_W, -6, f"frame {i} · {phases[i] or '-'} · {t[i]:.2f} s", ha="center",
-                va="bottom", fontsize=8)
+        caption = " · ".join(x for x in (f"frame {i}", phases[i], f"{t[i]:.2f} s") if x)
+        ax.text((j + 0.5) * SLOT_W, -6, caption, ha="center", va="bottom", fontsize=8)
     cmap = plt.get_cmap("magma")
     if deltas is not None:
         normal_all = np.clip(deltas[..., 2], 0, None)
@@ -254,7 +256,12 @@ def render_sheet(trial: Trial, n_moments: int = 7):
         _shade_phases(ax, t, spans)
         for i in moments:
             ax.axvline(t[i], color="#555555", lw=0.6, ls=":")
-        if name == "gripper":
+        if name in ("gripper", "z") and not np.isfinite(trial.column(f"{name}_mm")).any():
+            ax.text(0.5, 0.5, "not recorded in this trial", transform=ax.transAxes, ha="center", va="center",
+                    fontsize=8, color="#666666")
+            ax.set_yticks([])
+            ax.set_ylabel("gripper\nmm" if name == "gripper" else "arm z\nmm", fontsize=8)
+        elif name == "gripper":
             ax.plot(t, trial.column("gripper_mm"), color="#08519c", lw=1.4)
             w = trial.meta.get("commanded_width_mm")
             if w is not None:
@@ -281,6 +288,7 @@ def render_sheet(trial: Trial, n_moments: int = 7):
             if disp is None:
                 ax.text(0.5, 0.5, "no image track in the evidence", transform=ax.transAxes, ha="center",
                         va="center", fontsize=8, color="#666666")
+                ax.set_yticks([])
             else:
                 ax.plot(t[disp[0]], disp[1], color="#d94801", lw=1.4)
                 if limit is not None:
@@ -310,9 +318,10 @@ def render_sheet(trial: Trial, n_moments: int = 7):
     axes[-1].set_xlabel("time since the first frame (s)", fontsize=8)
     axes[0].set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1)
     present = [p for p in dict.fromkeys(phases) if p]
-    fig.legend(handles=[Patch(color=PHASE_COLORS.get(p, "#f0f0f0"), label=p) for p in present],
-               fontsize=8, loc="upper right", ncol=len(present), framealpha=0.9,
-               bbox_to_anchor=(0.93, outer[first_series].get_position(fig).y1 + 0.03))
+    if present:                          # an imported trial may carry no phases
+        fig.legend(handles=[Patch(color=PHASE_COLORS.get(p, "#f0f0f0"), label=p) for p in present],
+                   fontsize=8, loc="upper right", ncol=len(present), framealpha=0.9,
+                   bbox_to_anchor=(0.93, outer[first_series].get_position(fig).y1 + 0.03))
     return fig
 
 
