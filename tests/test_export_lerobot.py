@@ -207,20 +207,26 @@ def test_stats_match_a_recomputation(exported):
             assert np.allclose(s[q], (per_ep * weights).sum(axis=0) / counts.sum()), (k, q)
 
 
-def test_small_file_limits_roll_episodes_into_several_files(sim_collection, tmp_path):
+def test_small_file_limits_roll_episodes_into_several_files_and_chunks(sim_collection, tmp_path):
+    """Files of 10 kB and chunks of one file: every episode lands in a file (and a chunk) of its own."""
     from rig.exports.lerobot import export_lerobot
     out = tmp_path / "ds"
-    s = export_lerobot(sim_collection, out, progress=False, data_files_size_in_mb=0.01, video_files_size_in_mb=0.01)
+    s = export_lerobot(sim_collection, out, progress=False, data_files_size_in_mb=0.01, video_files_size_in_mb=0.01,
+                       chunks_size=1)
     info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["chunks_size"] == 1 and info["data_files_size_in_mb"] == 0.01
     episodes = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
     assert s.episodes >= 2 and s.data_files == s.video_files == s.episodes
     for ep in episodes:
-        assert ep["data/file_index"] == ep[f"videos/{CAMERA_KEY}/file_index"] == ep["episode_index"]
+        k = ep["episode_index"]
+        assert (ep["data/chunk_index"], ep["data/file_index"]) == (k, 0)
+        assert (ep[f"videos/{CAMERA_KEY}/chunk_index"], ep[f"videos/{CAMERA_KEY}/file_index"]) == (k, 0)
         assert ep[f"videos/{CAMERA_KEY}/from_timestamp"] == 0.0
         times, frames = _decode_episode(out, info, ep)
         assert len(frames) == ep["length"]
-        data = pq.read_table(out / info["data_path"].format(chunk_index=0, file_index=ep["data/file_index"]))
-        assert data.num_rows == ep["length"] and set(data["episode_index"].to_pylist()) == {ep["episode_index"]}
+        data = pq.read_table(out / info["data_path"].format(chunk_index=k, file_index=0))
+        assert data.num_rows == ep["length"] and set(data["episode_index"].to_pylist()) == {k}
+        assert ep["tactile_native_path"].startswith(f"tactile_native/chunk-{k:03d}/")
 
 
 def test_a_failed_export_leaves_nothing_and_existing_output_is_refused(sim_collection, tmp_path, capsys):
