@@ -443,9 +443,10 @@ class XArmDriver:
         job = self._calls.submit(fn, args, kwargs)
         while not job.done.wait(min(max(wall_deadline - time.monotonic(), 0.0), 0.02)):
             if self.clock.now() >= clock_deadline and time.monotonic() >= wall_deadline:
-                raise ArmCommTimeout(f"xArm {what}: no reply from the controller at {self.ip} within "
-                                     f"{self.command_timeout_s:g} s: check the controller and the cable",
-                                     code=3)
+                exc = ArmCommTimeout(f"xArm {what}: no reply from the controller at {self.ip} within "
+                                     f"{self.command_timeout_s:g} s: check the controller and the cable", code=3)
+                exc.pending = job.done          # set once the abandoned SDK call has returned
+                raise exc
         if job.error is not None:
             raise ArmError(f"xArm {what}: the SDK raised {type(job.error).__name__}: {job.error}") \
                 from job.error
@@ -711,13 +712,21 @@ class XArmDriver:
             return float(timeout_s)
         return duration * 1.25 + self.motion_margin_s
 
-    def _stop_after(self, exc: ArmError) -> None:
-        """A motion failed: stop the arm (its own bound), then raise `exc`, or ArmStopUnconfirmed from it."""
+    def _stop_after(self, exc: ArmError, pending: threading.Event | None = None) -> None:
+        """A motion failed: stop the arm (its own bound), then raise `exc`, or ArmStopUnconfirmed from it.
+        `pending`: an abandoned SDK motion call. Once the arm is stopped it returns (the SDK's wait-for-sync
+        sees state 4); if it has not within command_timeout_s, it could still send its motion once reports
+        resume, so the connection is dropped."""
         try:
             self.stop()
         except ArmStopUnconfirmed as unconfirmed:
             raise ArmStopUnconfirmed(f"{exc}; and then {unconfirmed}", code=exc.code,
                                      controller_error=exc.controller_error) from exc
+        if pending is not None and not pending.wait(self.command_timeout_s):
+            self._dropped = True
+            self._drop_sdk_connection(wait=False)
+            raise type(exc)(f"{exc}; the SDK's motion call did not return after the stop, so the connection was "
+                            f"dropped: reconnect() and enable()", code=exc.code) from None
         raise exc
 
     def _move(self, target: Pose, speed: float, acc: float, timeout_s: float | None, wait: bool,
@@ -751,7 +760,7 @@ class XArmDriver:
                 # ends that wait, then say so.
                 self._stop_after(ArmTimeout(f"xArm {what}: the motion command was not accepted within "
                                             f"{self.command_timeout_s:g} s ({exc}); the arm has been stopped",
-                                            code=3))
+                                            code=3), pending=getattr(exc, "pending", None))
             except ArmError as exc:
                 if not isinstance(exc, (ArmNotReady, ArmLimitError, ArmInterrupted, ArmNotConnected)):
                     self._stop_after(exc)

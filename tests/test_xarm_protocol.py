@@ -42,7 +42,9 @@ class Bench:
                               clock=self.clock)
 
     def arm_stopped(self) -> bool:
-        """The controller's own view: not moving, and in state 4 (stopped) or with an error."""
+        """The controller's own view: not moving, and in state 4 (stopped) or with an error (after one more
+        physics step: the world's snapshot is the last step's)."""
+        self.clock.sleep(0.02)
         return not self.world.snapshot().arm_moving and self.ctl.model._state_now() == 4
 
     def close(self):
@@ -170,6 +172,7 @@ def test_report_stream_silent_before_the_sdk_synced_cannot_hang_a_move():
         assert isinstance(exc, ArmTimeout) and "not accepted" in str(exc) and "stopped" in str(exc)
         report("move_z, report stream silent (SDK wait-for-sync)", elapsed, 2 * T)
         assert b.arm_stopped() and 21 not in b.ctl.requests          # no motion ever reached the controller
+        assert b.arm.connected                                        # the SDK's stuck call has returned
         exc, elapsed = timed(b.arm.move_z, -20, 50, 500, wait=False)
         assert isinstance(exc, ArmTimeout)
         report("move_z(wait=False), report stream silent", elapsed, 2 * T)
