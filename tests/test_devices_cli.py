@@ -31,4 +31,5 @@ def test_devices_without_hardware_names_what_is_missing(tmp_path, capsys):
     assert re.search(r"^arm +MISSING: xArm at 127\.0\.0\.213 unreachable", out, re.M)
     assert re.search(r"^camera +MISSING: no RealSense camera", out, re.M)
     assert len(re.findall(r"^tactile +MISSING: no readings from controller", out, re.M)) == 2
-    assert "verdict: 4 device(s) missing" in out
+    assert "verdict: 4 device(s) missing: see docs/HARDWARE.md" in out
+    assert "docs/HARDWARE.md" in re.search(r"^arm +MISSING: .*$", out, re.M).group(0)
