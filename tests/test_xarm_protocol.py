@@ -78,7 +78,8 @@ def report(case: str, elapsed: float, bound: float) -> None:
 
 
 def sdk_threads() -> set[int]:
-    return {t.ident for t in threading.enumerate() if t.name.startswith("Thread-") or t.name.startswith("xarm-")}
+    """The SDK's threads (unnamed) and the driver's call workers; not the simulated controller's own."""
+    return {t.ident for t in threading.enumerate() if t.name.startswith(("Thread-", "xarm-call"))}
 
 
 # --------------------------------------------------------------------------------------------- the happy path
