@@ -87,10 +87,10 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     fsync_dir(path.parent)
 
 
-def _names_its_file(name: str | None = None):
-    """An OSError inside a TrialWriter method names the file it was writing (`name` in the partial folder, or
-    the method's first argument): a failed write() or fsync() carries no filename, and a full disk should say
-    which file it stopped."""
+def _names_its_file(name=None):
+    """An OSError inside a TrialWriter method names the file it was writing (`name` in the partial folder, a
+    function of the method's arguments giving it, or the first argument): a failed write() or fsync() carries
+    no filename, and a full disk should say which file it stopped."""
     def wrap(method):
         @functools.wraps(method)
         def named(self, *args, **kwargs):
@@ -99,7 +99,8 @@ def _names_its_file(name: str | None = None):
             except OSError as exc:
                 if exc.filename is not None or exc.errno is None:
                     raise
-                raise OSError(exc.errno, exc.strerror, str(self.partial_dir / (name or args[0]))) from exc
+                where = name(*args, **kwargs) if callable(name) else (name or args[0])
+                raise OSError(exc.errno, exc.strerror, str(self.partial_dir / where)) from exc
         return named
     return wrap
 
@@ -182,6 +183,7 @@ class TrialWriter:
         self._tactile_frame_size: tuple[int, int] | None = None  # set by add_tactile_frame (optical kind)
 
     # -- pieces ---------------------------------------------------------------------------------------------
+    @_names_its_file(lambda index, *_, **__: f"color/{index:06d}.jpg")
     def add_frame(self, index: int, image_rgb: np.ndarray | None = None, jpeg: bytes | None = None) -> None:
         data = jpeg if jpeg is not None else encode_jpeg(image_rgb)
         path = self.partial_dir / "color" / f"{index:06d}.jpg"
