@@ -228,11 +228,17 @@ def test_an_object_wider_than_the_gripper_is_refused_by_every_command(tmp_path, 
     data.mkdir()
     (data / "objects.toml").write_text('[crate]\ncategory = "prism"\nwidth_mm = 90.0\nmass_g = 100.0\n'
                                        'critical_width_mm = 70.0\n')
+    (tmp_path / "rig.toml").write_text(_toml({"arm": {"ip": "127.0.0.1"}}))     # loopback, should it get that far
     before = _snapshot(tmp_path)
     assert _rig(command, "--mock", "--objects", catalog, "--object", "crate", "--data", data, "--quiet") == 2
     _one_error_line(capsys, "'crate' is 90 mm wide", "max_opening_mm")
-    assert _rig(command, "--object", "crate", "--data", data, "--quiet") == 2     # hardware: the registry's width
+    assert _rig(command, "--config", tmp_path / "rig.toml", "--object", "crate", "--data", data, "--quiet") == 2
+    # (on hardware the width comes from the registry)
     _one_error_line(capsys, "'crate' is 90 mm wide", str(data / "objects.toml"))
+    if command == "calibrate-critical-width":             # a new object registered with --width-mm
+        assert _rig(command, "--config", tmp_path / "rig.toml", "--object", "drum", "--width-mm", 95, "--category",
+                    "cylinder", "--mass-g", 100, "--data", data, "--quiet") == 2
+        _one_error_line(capsys, "'drum' is 95 mm wide (--width-mm)")
     assert _snapshot(tmp_path) == before
 
 
