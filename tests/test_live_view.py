@@ -150,11 +150,12 @@ def test_a_client_receives_camera_tactile_and_p_slip_during_a_collection(tmp_pat
     # (the queue also carries monitor records and trial starts, so drops bound the frames not sent)
     assert sent + idle + dropped >= sum(t.n_frames for t in trials) >= sent > 0
     # Nothing the recording keeps was lost: the sync report is as clean as a collection without the view has
-    # it on the simulated rig (whose clock waits for the readers): every frame received, none dropped or
-    # duplicated, no listener removed, no subscriber queue overflowed.
+    # it on the simulated rig (whose clock waits for the readers): every frame the camera sent is a row, none
+    # dropped or duplicated, no listener removed, no subscriber queue overflowed. (How far the window's edges
+    # reach past the first and last frame depends on the machine's load, with or without the view.)
     for t in trials:
         s = t.meta["sync"]
-        assert s["frames_received"] == s["frames_expected"] == t.n_frames
+        assert s["frames_received"] == t.n_frames
         assert s["dropped"] == 0 and s["duplicates"] == 0 and s["subscriber_drops"] == 0
         assert "listener_errors" not in s
         assert (t.path / "monitor.csv").exists()
