@@ -11,6 +11,7 @@ request; THROUGHPUT: several streams, each request on a share of the threads) an
 binds its workers to cores when asked; beside a recorder that shares the cores, it may not pay)."""
 from __future__ import annotations
 
+import functools
 import io
 import warnings
 from typing import Callable
@@ -21,6 +22,13 @@ import torch
 from rig.models.onnx_backend import MAX_ABS_DIFF, export_onnx
 
 HINTS = ("LATENCY", "THROUGHPUT")
+
+
+@functools.lru_cache(maxsize=1)
+def _read_graph(graph: bytes):
+    """The ONNX graph as an OpenVINO model, read once for the variants that compile it with other options."""
+    import openvino as ov
+    return ov.convert_model(io.BytesIO(graph))
 
 
 def openvino_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: int | None = None,
@@ -39,7 +47,7 @@ def openvino_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: i
     if graph is None:
         return None
     try:
-        model = ov.convert_model(io.BytesIO(graph))
+        model = _read_graph(graph)
         core = ov.Core()
     except Exception as err:           # an operator the reader does not know, or a broken install
         warnings.warn(f"OpenVINO could not read the backbone's graph ({type(err).__name__}: {err}); not using it",
