@@ -331,7 +331,7 @@ def build_report(data_dir: Path | str, out_dir: Path | str, objects: list[str] |
     groups = group_trials(data_dir, objects)
     if not groups:
         which = f" of {', '.join(objects)}" if objects else ""
-        raise ReportError(f"no completed trials{which} under {data_dir}: point --data at a folder that "
+        raise ReportError(f"no completed trials{which} under {data_dir}: name a DATA folder that "
                           f"`rig collect` or `rig calibrate-critical-width` wrote")
     inside = inside_trial(out_dir)
     if inside is not None:
