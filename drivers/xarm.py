@@ -804,6 +804,16 @@ class XArmDriver:
                             self._motion_deadline = None
                             return
                 if self.clock.now() >= deadline:
+                    # One last look (this thread may have been descheduled past the end of the motion): only an
+                    # arm that still moves has run out of time.
+                    with self._bounded(self.command_timeout_s):
+                        moving = self._get_state() == 1
+                        err, _ = self._fresh_errors()
+                        if err:
+                            raise self._controller_exception(err, what)
+                        if not moving:
+                            self._motion_deadline = None
+                            return
                     raise ArmTimeout(f"xArm {what} still running at its deadline "
                                      f"({deadline - started:.1f} s): the arm has been stopped", code=100)
                 self.clock.sleep(0.02)
