@@ -7,7 +7,7 @@ when the fingers stall). This driver is the one place that knows all that (REFER
 
 * Every public call returns or raises within a stated bound (README "Arm driver time bounds"):
   `command_timeout_s` for a query or command (stop() included), the motion timeout (computed from distance,
-  speed and acceleration plus a margin, or `timeout_s`) for a motion plus one `command_timeout_s` for the stop
+  speed and acceleration plus a margin, or `timeout_s`) for a motion plus two `command_timeout_s` for a last state read and the stop
   that ends a failed motion, `gripper_timeout_s` for a waited gripper move, `connect_timeout_s` for connect().
   Each SDK call runs on a worker thread that we stop waiting for at the call's deadline (`_SdkCalls`); a
   controller that does not answer becomes ArmCommTimeout, never a hang, and no error path asks again after a
@@ -826,7 +826,7 @@ class XArmDriver:
     def move_to(self, pose: Sequence[float], speed_mm_s: float, acc_mm_s2: float,
                 timeout_s: float | None = None) -> None:
         """Linear move to a Cartesian pose; blocks until it ends. Bound: the motion timeout (`timeout_s` or the
-        computed duration x 1.25 + motion_margin_s), plus command_timeout_s for the stop after a failure.
+        computed duration x 1.25 + motion_margin_s), plus 2 x command_timeout_s (a last read, the stop).
         Raises ArmLimitError before sending anything if the target is outside the box."""
         target = self._check_pose(pose, "move_to")
         self._move(target, speed_mm_s, acc_mm_s2, timeout_s, wait=True, what="move_to")
@@ -834,7 +834,7 @@ class XArmDriver:
     def move_z(self, dz_mm: float, speed_mm_s: float, acc_mm_s2: float, timeout_s: float | None = None,
                wait: bool = True) -> None:
         """Relative move along the base z axis (bound as move_to). With wait=False it returns once the motion
-        started (bound: command_timeout_s, plus one for the stop after a failure): poll read_state() /
+        started (bound: command_timeout_s, plus two for the stop after a failure): poll read_state() /
         wait_motion() and call stop() to end it early (the slip reflex)."""
         if not math.isfinite(dz_mm):
             raise ArmLimitError(f"xArm move_z: dz must be a finite number (got {dz_mm})")
@@ -847,7 +847,7 @@ class XArmDriver:
 
     def wait_motion(self, timeout_s: float | None = None) -> None:
         """Block until the arm stops moving, polling the controller on our clock (default bound: the deadline
-        of the last move started with wait=False), plus command_timeout_s for the stop after a failure. On
+        of the last move started with wait=False), plus 2 x command_timeout_s (a last read, the stop). On
         timeout the arm is stopped and ArmTimeout raised; a controller error during the motion stops the arm
         and raises its ArmError; a stop() just ends the wait."""
         self._require_api()
