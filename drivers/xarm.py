@@ -7,8 +7,9 @@ when the fingers stall). This driver is the one place that knows all that (REFER
 
 * Every public call returns or raises within a stated bound (README "Arm driver time bounds"):
   `command_timeout_s` for a query or command (stop() included), the motion timeout (computed from distance,
-  speed and acceleration plus a margin, or `timeout_s`) for a motion plus two `command_timeout_s` for a last state read and the stop
-  that ends a failed motion, `gripper_timeout_s` for a waited gripper move, `connect_timeout_s` for connect().
+  speed and acceleration plus a margin, or `timeout_s`) for a motion plus two `command_timeout_s` for a last
+  state read and the stop that ends a failed motion, `gripper_timeout_s` for a waited gripper move,
+  `connect_timeout_s` for connect().
   Each SDK call runs on a worker thread that we stop waiting for at the call's deadline (`_SdkCalls`); a
   controller that does not answer becomes ArmCommTimeout, never a hang, and no error path asks again after a
   timeout (no double waits).
