@@ -149,8 +149,13 @@ def validate(cfg: dict, where: str = "config") -> None:
     if any(a >= b for a, b in zip(lo, hi)):
         raise ConfigError(f"{where}: [safety] workspace_min must be below workspace_max on every axis")
     pose = p["grasp_pose"]
+    for axis, v in zip(("roll", "pitch", "yaw"), pose[3:]):
+        if not -360 <= v <= 360:
+            raise ConfigError(f"{where}: [protocol] grasp_pose: {axis} = {_shown(v)} is out of range "
+                              f"(-360 <= {axis} <= 360 degrees)")
     for axis, v, a, b in zip("xyz", pose[:3], lo, hi):
         if not a <= v <= b:
-            raise ConfigError(f"{where}: [protocol] grasp_pose: {axis} = {v} lies outside the safety workspace")
+            raise ConfigError(f"{where}: [protocol] grasp_pose: {axis} = {_shown(v)} lies outside the safety "
+                              f"workspace [{_shown(a)}, {_shown(b)}] mm ([safety] workspace_min, workspace_max)")
     if pose[2] + p["approach_height_mm"] > hi[2] or pose[2] + p["lift_mm"] > hi[2]:
         raise ConfigError(f"{where}: [protocol] approach or lift height leaves the safety workspace")
