@@ -290,8 +290,8 @@ def _guess_scheme(rep: ProbeReport) -> None:
     if not set(rep.tied) <= set(MIRRORED):          # a tie this probe has no evidence for
         rep.scheme_evidence = "no evidence on the bus tells these apart"
         return
-    by_id = {p.can_id: p for p in rep.ids}
-    if rep.pressed is not None and _decide_by_press(rep, by_id):
+    if rep.pressed is not None:             # the user's press decides, or says why it could not
+        _decide_by_press(rep, {p.can_id: p for p in rep.ids})
         return
     if rep.byte_order == "le":
         rep.scheme, rep.scheme_basis = "uSPa44", "payload"
@@ -303,7 +303,7 @@ def _guess_scheme(rep: ProbeReport) -> None:
         rep.scheme_evidence = "the byte order is undecided too"
 
 
-def _decide_by_press(rep: ProbeReport, by_id: dict) -> bool:
+def _decide_by_press(rep: ProbeReport, by_id: dict) -> None:
     """With the pressed taxel known: on each controller, the ID whose Z rose most must be that taxel's ID."""
     row, col = rep.pressed
     taxel = row * COLS + col
@@ -327,10 +327,8 @@ def _decide_by_press(rep: ProbeReport, by_id: dict) -> bool:
         ctrls = ", ".join(str(c) for c in votes[s])
         rep.scheme_evidence = (f"the taxel pressed at row {row}, col {col} rose on "
                                f"0x{scheme_id(s, votes[s][0], taxel):03x}, its ID under {s} (controller {ctrls})")
-        return True
-    if not winners:
+    elif not winners:
         rep.scheme_evidence = (f"no taxel rose {PRESS_COUNTS:.0f} counts where row {row}, col {col} sits under "
                                f"either scheme: press harder, longer, on that taxel only")
     else:
         rep.scheme_evidence = "the press fits one scheme on one controller and the other on another"
-    return False

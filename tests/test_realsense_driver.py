@@ -2,6 +2,7 @@
 pyrealsense2 pipeline): arrival, order, rate, crop, drop counting, and every failure path."""
 from __future__ import annotations
 
+import gc
 import time
 
 import numpy as np
@@ -195,3 +196,74 @@ def test_describe_stop_and_list(rig):
     cams = list_cameras(device.context)
     assert [(c.model, c.serial, c.extra["has_color"]) for c in cams] == [("Intel RealSense D455", device.serial, True)]
     assert list_cameras(rs.context()) == []
+
+
+class BlankD455(SimD455):
+    """Black frames (cheap to render): for tests about numbering and timing only."""
+
+    def render(self, snapshot):
+        return np.zeros((self.height, self.width, 3), np.uint8)
+
+
+def test_jittered_and_stepped_timestamps_are_not_drops_a_gap_is(rig):
+    camera, device = rig(BlankD455)
+    camera.start()
+    device.jitter_timestamps(20.0)                       # +-20 ms on a 33 ms period, numbers contiguous
+    _read(camera, 20)
+    device.step_timestamps(200.0)                        # a clock step
+    _read(camera, 10)
+    device.drop_frames(3)                                # a real gap
+    frames = _read(camera, 20)
+    extra = camera.describe().extra
+    assert extra["frame_counter_metadata"] is True
+    assert camera.stats.dropped == 3 == extra["dropped_by_number"]
+    assert extra["dropped_by_time"] > 3 and extra["dropped_time_fallback"] == 0
+    assert max(b.seq - a.seq for a, b in zip(frames, frames[1:])) == 4
+
+
+def test_a_recorded_file_plays_through_the_same_driver(tmp_path):
+    """[camera] playback: a recording of the simulated D455 (rs.recorder over its software device) read back
+    through RealSenseCamera at its recorded pace, frame numbers, timestamps and pixels intact."""
+    clock = SimClock(speed=1.0)
+    world = World(load_catalog()["can"], clock)
+    world.start()
+    device = PatternD455(world, clock, width=424, height=240)
+    device.start()
+    path = tmp_path / "session.db3"                      # librealsense 2.58+ records ROS2 .db3
+    rec = rs.recorder(str(path), device._device)
+    sensor = next(s for s in rec.query_sensors() if s.get_info(rs.camera_info.name) == "RGB Camera")
+    queue = rs.frame_queue(64, keep_frames=True)
+    sensor.open(sensor.get_stream_profiles()[0])
+    sensor.start(queue)
+    clock.start()
+    time.sleep(0.7)
+    sensor.stop()
+    sensor.close()
+    clock.stop()
+    device.stop()
+    sent = device.frames_sent
+    del sensor, rec, queue                               # the recorder writes its file when released
+    gc.collect()
+    assert path.is_file() and sent >= 15
+
+    camera = RealSenseCamera(width=424, height=240, fps=30, crop=None, out_size=(424, 240), playback=str(path))
+    t0 = time.monotonic()
+    camera.start()
+    frames = []
+    try:
+        while True:
+            frames.append(camera.read(0.5))
+    except CameraError:
+        pass
+    finally:
+        camera.stop()
+    assert len(frames) >= 0.8 * sent and time.monotonic() - t0 >= 0.4        # at the recorded pace
+    seqs = np.array([f.seq for f in frames])
+    steps = np.diff(seqs)
+    assert (steps >= 1).all()               # a loaded machine's recorder may skip a frame: the file's own gap
+    assert all(int(f.image[0, 0, 2]) == f.seq % 256 for f in frames)          # PatternD455: B = frame number
+    assert np.allclose(np.diff([f.t_device_ms for f in frames]), 1000 / 30 * steps, atol=0.5)
+    assert camera.stats.dropped == int((steps - 1).sum())                     # counted from the file's numbers
+    assert camera.describe().address == f"playback:{path}"
+    with pytest.raises(NoDevice, match="playback"):
+        RealSenseCamera(playback=str(tmp_path / "missing.db3")).start()

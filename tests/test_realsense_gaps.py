@@ -1,6 +1,6 @@
 """Drop counting that trusts the camera's frame numbers (drivers/frame_gaps.py): exact with jittered or stepped
-timestamps and contiguous numbers, exact with real gaps, time only where the numbers reset or are missing; the
-same counts through the real pyrealsense2 pipeline (software device) and in the sync report."""
+timestamps and contiguous numbers, exact with real gaps, time only where the numbers reset or are missing, and
+the same counts in the sync report (the same through the real pipeline: tests/test_realsense_driver.py)."""
 from __future__ import annotations
 
 import numpy as np
@@ -84,95 +84,3 @@ def test_sync_report_gives_both_counts():
                                                  "max_missing_taxel_frac": 0.02})
     assert rep["dropped"] == 2 and rep["dropped_by_number"] == 2
     assert rep["dropped_by_time"] > 2                        # jitter alone would have been counted
-
-
-def test_software_device_jitter_step_and_gap_through_the_driver():
-    pytest.importorskip("pyrealsense2")
-    from drivers.realsense import RealSenseCamera
-    from mock.catalog import load_catalog
-    from mock.sim_camera import SimD455
-    from mock.simclock import SimClock
-    from mock.world import World
-
-    clock = SimClock(speed=float("inf"))
-    world = World(load_catalog()["can"], clock)
-    world.start()
-    clock.start()
-    device = SimD455(world, clock, width=424, height=240)
-    device.render = lambda snap: np.zeros((240, 424, 3), np.uint8)
-    device.start()
-    camera = RealSenseCamera(serial=device.serial, context=device.context, clock=clock, width=424, height=240,
-                             crop=None, out_size=(424, 240), start_timeout_s=0.5)
-    device.attach_reader(camera)
-    try:
-        camera.start()
-        device.jitter_timestamps(20.0)
-        [camera.read(1.0) for _ in range(20)]
-        device.step_timestamps(200.0)
-        [camera.read(1.0) for _ in range(10)]
-        device.drop_frames(3)
-        frames = [camera.read(1.0) for _ in range(20)]
-        extra = camera.describe().extra
-        assert extra["frame_counter_metadata"] is True
-        assert camera.stats.dropped == 3 == extra["dropped_by_number"]
-        assert extra["dropped_by_time"] > 3 and extra["dropped_time_fallback"] == 0
-        assert sorted(b.seq - a.seq for a, b in zip(frames, frames[1:]))[-1] == 4
-    finally:
-        camera.stop()
-        device.stop()
-        clock.stop()
-
-
-def test_a_recorded_file_plays_through_the_same_driver(tmp_path):
-    """[camera] playback: a recording of the simulated D455 (rs.recorder over its software device) read back
-    through RealSenseCamera at its recorded pace, frame numbers, timestamps and pixels intact."""
-    rs = pytest.importorskip("pyrealsense2")
-    import gc
-    import time
-
-    from drivers.errors import CameraError
-    from drivers.realsense import RealSenseCamera
-    from mock.catalog import load_catalog
-    from mock.sim_camera import SimD455
-    from mock.simclock import SimClock
-    from mock.world import World
-
-    clock = SimClock(speed=1.0)
-    world = World(load_catalog()["can"], clock)
-    world.start()
-    device = SimD455(world, clock, width=424, height=240)
-    device.render = lambda snap: np.full((240, 424, 3), device._frame_number % 256, np.uint8)
-    device.start()
-    path = tmp_path / "session.db3"
-    rec = rs.recorder(str(path), device._device)
-    sensor = next(s for s in rec.query_sensors() if s.get_info(rs.camera_info.name) == "RGB Camera")
-    queue = rs.frame_queue(64, keep_frames=True)
-    sensor.open(sensor.get_stream_profiles()[0])
-    sensor.start(queue)
-    clock.start()
-    time.sleep(0.7)
-    sensor.stop()
-    sensor.close()
-    clock.stop()
-    device.stop()
-    sent = device.frames_sent
-    del sensor, rec, queue
-    gc.collect()
-    assert path.is_file() and sent >= 15
-
-    camera = RealSenseCamera(width=424, height=240, fps=30, crop=None, out_size=(424, 240), playback=str(path))
-    t0 = time.monotonic()
-    camera.start()
-    frames = []
-    try:
-        while True:
-            frames.append(camera.read(0.5))
-    except CameraError:
-        pass
-    finally:
-        camera.stop()
-    assert len(frames) >= sent - 2 and time.monotonic() - t0 >= 0.4           # at the recorded pace
-    assert [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + len(frames)))
-    assert all(int(f.image[0, 0, 0]) == f.seq % 256 for f in frames)
-    assert np.allclose(np.diff([f.t_device_ms for f in frames]), 1000 / 30, atol=0.5)
-    assert camera.stats.dropped == 0 and camera.describe().address == f"playback:{path}"

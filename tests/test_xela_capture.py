@@ -102,7 +102,8 @@ def test_a_pressed_taxel_tells_uspa44_from_xr1844(tmp_path, scheme):
     blind = probe_messages(can.LogReader(str(out)), str(out))            # without the press: only "likely"
     assert blind.scheme == "uSPa44" and not blind.certain
     wrong = probe_messages(can.LogReader(str(out)), str(out), pressed=(2, 1))   # a taxel nobody pressed
-    assert not wrong.certain or wrong.scheme_basis != "pressed taxel"
+    assert wrong.scheme is None and "row 2, col 1" in wrong.scheme_evidence
+    assert "guess: undecided" in wrong.format()
 
 
 def test_without_a_press_an_old_firmware_capture_stays_undecided():

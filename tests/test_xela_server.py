@@ -4,6 +4,7 @@ counts, malformed and stalled messages counted and reported, a server restart su
 end-to-end rig collect over it."""
 from __future__ import annotations
 
+import json
 import re
 import socket
 import time
@@ -19,6 +20,7 @@ from mock.sim_xela import FRAME_S, SimXela, virtual_bus_pair
 from mock.simclock import SimClock
 from mock.world import World
 from mock.xela_server import SimXelaServer
+from protocols.trial_files import list_trials
 from rig.cli import main
 
 
@@ -172,10 +174,6 @@ def test_rig_devices_over_a_xela_server(served, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_collect_on_the_simulated_rig_over_the_xela_server(tmp_path, capsys):
-    import json
-
-    from protocols.trial_files import list_trials
-
     spec = load_catalog()["can"]
     crit = spec.critical_opening_mm()
     (tmp_path / "objects.toml").write_text(
