@@ -24,7 +24,7 @@ from typing import Callable
 from protocols.grasp_lift import run_grasp_lift
 from protocols.hooks import Hooks, NullHooks, Progress, ProtocolError
 from protocols.registry import ObjectInfo, set_calibration
-from protocols.session_lock import SessionLock
+from protocols.session_lock import holding
 from protocols.trial_files import PARTIAL_SUFFIX
 
 
@@ -101,7 +101,7 @@ def calibrate(devices, cfg: dict, data_dir: Path | str, object_info: ObjectInfo,
     if not 0.0 <= lo < hi <= top:
         raise ProtocolError(f"calibration bracket [{lo:g}, {hi:g}] mm must satisfy 0 <= stable < slip <= {top:g}")
     hooks = hooks or NullHooks()
-    with SessionLock(Path(data_dir) / object_info.name):    # one writer per object (collections take it too)
+    with holding(Path(data_dir) / object_info.name):        # one writer per object (collections take it too)
         return _calibrate(devices, cfg, data_dir, object_info, hooks, judge, tolerance, max_attempts, progress,
                           ask, lo, hi, write_registry)
 

@@ -26,7 +26,7 @@ import numpy as np
 from protocols.grasp_lift import run_grasp_lift
 from protocols.hooks import Hooks, NullHooks, Progress, ProtocolError
 from protocols.registry import ObjectInfo
-from protocols.session_lock import SessionLock
+from protocols.session_lock import holding
 from protocols.sync_report import session_report
 from protocols.trial_files import PARTIAL_SUFFIX, atomic_write_json, read_trial, trial_name
 from protocols.widths import check_range, label_for, schedule, split_counts
@@ -250,7 +250,7 @@ def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: Object
     seed = int(cfg["sim"]["seed"] if seed is None else seed)
     planned, source = plan_widths(cfg, object_info, trials, widths)
     obj_dir = Path(data_dir) / object_info.name
-    with SessionLock(obj_dir):              # one writer per object, released by the kernel on any death
+    with holding(obj_dir):                  # one writer per object, released by the kernel on any death
         session = open_session(obj_dir, object_info, planned, source, seed, resume, explicit_widths=bool(widths),
                                explicit_trials=trials is not None)
         return _collect(devices, cfg, obj_dir, session, object_info, hooks, seed, progress)

@@ -24,6 +24,12 @@ state (gripper_mm, z_mm) is the nearest poll; `phase` is the phase in force at t
 (set_phase stamps each change on the clock). Live rows (for the monitor) cannot see the future, so they carry
 the latest reading instead; both are documented in the row dicts.
 
+Lost streams: no camera frame, or no reading of one tactile sensor, for `[recording] stream_loss_frames` frame
+periods (on the rig clock, and in real time too, so a simulated clock that ran ahead of a starved reader is not
+a loss) raises CameraError / TactileError through `check()`: the routine stops the arm and the trial ends
+INCOMPLETE. A stream that falls silent too close to the stop for that is caught at the stop: a live stream
+always sends a sample after it, so one that sends none is reported in the sync report's `ended_silent`.
+
 Start-up: frames and readings buffered by the drivers before `start()` (the devices stream between trials)
 are discarded, and the driver counters are baselined at the first fresh frame so drops that happened while
 nobody was recording are not charged to the trial.
@@ -160,6 +166,8 @@ class Recorder:
         self._threads: list[threading.Thread] = []
         self.t_start = self.t_stop = float("nan")
         self._t_stop_req: float | None = None
+        self._t_stop_wall = 0.0
+        self._ended_silent: list[str] = []   # streams that sent nothing after the stop: they ended in the trial
         self.last_frame_t: float | None = None     # host time of the newest frame processed (a consumer probe)
         self.started = False
 
@@ -238,8 +246,10 @@ class Recorder:
     def stop(self) -> Recording:
         """End acquisition (frames up to now are kept), drain the writer, pair, and build the sync report.
 
-        Bounded: the reader threads end with their first sample stamped after the stop (at most one read
-        timeout); the writer gets `join_timeout_s` plus a few ms per queued frame."""
+        Bounded: the reader threads end with their first sample stamped after the stop, or (a stream that sends
+        none: its tail was lost) once the loss bound has passed; the writer gets `join_timeout_s` plus a few ms
+        per queued frame."""
+        self._t_stop_wall = time.monotonic()
         self._t_stop_req = self.clock.now()
         self.t_stop = self._t_stop_req
         readers = [t for t in self._threads if t.name != "rec-writer"]
@@ -285,14 +295,26 @@ class Recorder:
         """Acquisition ends with the first sample stamped after the stop request."""
         return self._stop.is_set() or (self._t_stop_req is not None and t > self._t_stop_req)
 
-    def _lost(self, last_t: float, bound_s: float, ref_t: float | None = None) -> float | None:
-        """The gap (s) from `last_t` to `ref_t` (default now: after a read found nothing to read), never past the
-        stop request, when it exceeds `bound_s`. A reader with a backlog compares sample times, not now."""
-        end = self.clock.now() if ref_t is None else ref_t
+    def _lost(self, last_t: float, bound_s: float, last_wall: float | None = None) -> float | None:
+        """After a read found nothing: the rig-clock gap (s) since `last_t` (never past the stop request) when it
+        exceeds `bound_s` and, given `last_wall`, so does the real time since that sample arrived (a simulated
+        clock that ran ahead of a reader the machine starved has not lost a stream; on hardware both agree)."""
+        end = self.clock.now()
         if self._t_stop_req is not None:
             end = min(end, self._t_stop_req)
         gap = end - last_t
+        if last_wall is not None and time.monotonic() - last_wall <= bound_s:
+            return None
         return gap if gap > bound_s else None
+
+    def _past_stop(self, bound_s: float) -> bool:
+        """The stop was requested more than `bound_s` ago on the rig clock and in real time."""
+        return (self._t_stop_req is not None and self.clock.now() - self._t_stop_req > bound_s
+                and time.monotonic() - self._t_stop_wall > bound_s)
+
+    def _end_silent(self, what: str) -> None:
+        with self._lock:
+            self._ended_silent.append(what)
 
     def _stream_lost(self, what: str, gap_s: float, bound_s: float) -> str:
         return (f"{what} stream lost during {self.phase}: nothing for {gap_s * 1000:.0f} ms (limit "
@@ -303,15 +325,19 @@ class Recorder:
         cam = self.devices.camera
         last_seq = None
         last_t = self.t_start                   # host time of the newest fresh frame (or the start)
+        last_wall = time.monotonic()            # and when it arrived in real time
         wait_s = min(self.read_timeout_s, self.camera_loss_s / 2)
         while not self._stop.is_set():
             try:
                 frame = cam.read(timeout_s=wait_s)
             except CameraError as exc:
-                gap = self._lost(last_t, self.camera_loss_s)
+                gap = self._lost(last_t, self.camera_loss_s, last_wall)
                 if gap is None:
-                    if self._t_stop_req is not None:
-                        return                  # a tail shorter than the bound is counted by the sync report
+                    # A live camera always sends a frame after the stop (that frame ends this loop): one that
+                    # sends none within the bound lost its tail, however short.
+                    if self._past_stop(self.camera_loss_s):
+                        self._end_silent("camera")
+                        return
                     continue
                 try:                            # confirm: a reader that was held up finds frames waiting
                     frame = cam.read(timeout_s=wait_s / 2)
@@ -319,7 +345,7 @@ class Recorder:
                     raise CameraError(self._stream_lost("camera", gap, self.camera_loss_s)) from exc
             if frame.t_host < self.t_start:
                 continue                                        # buffered before this trial
-            last_t = max(last_t, frame.t_host)
+            last_t, last_wall = max(last_t, frame.t_host), time.monotonic()
             if self._cam_base is None:
                 self._cam_base = cam.stats.copy()
             if self._stopping_after(frame.t_host):
@@ -368,7 +394,9 @@ class Recorder:
     def _tactile_loop(self) -> None:
         tac = self.devices.tactile
         last_t = [self.t_start] * tac.n_sensors     # host time of each sensor's newest reading (or the start)
+        last_wall = [time.monotonic()] * tac.n_sensors      # and when it arrived in real time
         last_dev: list[float | None] = [None] * tac.n_sensors   # and its device time (s), for gaps between readings
+        after_stop = [False] * tac.n_sensors        # which sensors sent a reading after the stop request
         # The driver's read timeout is wall time: waits of 20 ms keep the check on the rig clock close at any
         # simulated speed.
         wait_s = min(self.read_timeout_s, self.tactile_loss_s / 2, 0.02)
@@ -376,9 +404,13 @@ class Recorder:
             try:
                 s = tac.read(timeout_s=wait_s)
             except TactileError:
-                silent = [k for k, t in enumerate(last_t) if self._lost(t, self.tactile_loss_s) is not None]
+                silent = [k for k, t in enumerate(last_t)
+                          if self._lost(t, self.tactile_loss_s, last_wall[k]) is not None]
                 if not silent:
-                    if self._t_stop_req is not None:
+                    if self._past_stop(self.tactile_loss_s):
+                        for k in range(len(after_stop)):
+                            if not after_stop[k]:
+                                self._end_silent(f"tactile sensor {k}")
                         return
                     continue
                 try:                                # confirm: a reader that was held up finds readings waiting
@@ -394,13 +426,22 @@ class Recorder:
                 if 0 <= s.sensor < len(self._latest_tac):
                     self._latest_tac[s.sensor] = s
             if 0 <= s.sensor < len(last_t) and s.t_host >= self.t_start:
-                last_t[s.sensor] = max(last_t[s.sensor], s.t_host)
+                last_t[s.sensor], last_wall[s.sensor] = max(last_t[s.sensor], s.t_host), time.monotonic()
                 dev = s.t_device_ms / 1000.0 if np.isfinite(s.t_device_ms) else s.t_host
                 last_dev[s.sensor] = dev if last_dev[s.sensor] is None else max(last_dev[s.sensor], dev)
                 self._check_tactile_gaps(last_t, last_dev, s.t_host, dev)    # one sensor silent beside a live one
-            # Keep reading a little past the stop so the last frame can pair with a reading after it.
-            if self._t_stop_req is not None and s.t_host > self._t_stop_req + 1.0 / max(tac.nominal_rate_hz, 1.0):
-                return
+            # Keep reading a little past the stop so the last frame can pair with a reading after it, and until
+            # every sensor has sent one after the stop (one that sends none within the bound lost its tail).
+            if self._t_stop_req is not None:
+                if 0 <= s.sensor < len(after_stop) and s.t_host > self._t_stop_req:
+                    after_stop[s.sensor] = True
+                if all(after_stop) and s.t_host > self._t_stop_req + 1.0 / max(tac.nominal_rate_hz, 1.0):
+                    return
+                if self._past_stop(self.tactile_loss_s):
+                    for k in range(len(after_stop)):
+                        if not after_stop[k]:
+                            self._end_silent(f"tactile sensor {k}")
+                    return
 
     def _sample_arm(self) -> None:
         st = self.devices.arm.read_state()
@@ -460,7 +501,7 @@ class Recorder:
             mine = sorted((s for s in samples if s.sensor == k), key=lambda s: s.t_host)
             in_trial = [s for s in mine if self.t_start <= s.t_host <= self.t_stop]
             readings.append(len(in_trial))
-            tail_ms.append(round((self.t_stop - max((s.t_host for s in in_trial), default=self.t_start)) * 1000.0, 3))
+            tail_ms.append(_tail_ms(mine, self.t_start, self.t_stop))
             missing += sum(int(s.missing_taxels) for s in in_trial)
             if not mine or T == 0:
                 continue
@@ -496,7 +537,7 @@ class Recorder:
             cam_t_host=list(t_frames), driver_dropped=cam_delta.dropped, driver_overflowed=cam_delta.overflowed,
             duplicates=self._duplicates + cam_delta.duplicates, tactile_age_ms=ages, n_sensors=n_sensors,
             tactile_readings=readings, missing_taxels=missing, limits=self.limits,
-            window_s=self.t_stop - self.t_start, tactile_tail_ms=tail_ms,
+            window_s=self.t_stop - self.t_start, tactile_tail_ms=tail_ms, ended_silent=list(self._ended_silent),
             tactile_period_ms=1000.0 / max(float(self.devices.tactile.nominal_rate_hz), 1e-3))
         sync["tactile_stale"] = int(sum(now.minus(base).stale for now, base in zip(tac_now, self._tac_base or tac_now)))
         sync["subscriber_drops"] = sum(s.dropped for s in self._subs)
@@ -516,6 +557,17 @@ class Recorder:
         return Recording(rows=rows, tactile=tactile, raw_t=raw_t, raw_sensor=raw_sensor, raw_seq=raw_seq,
                          raw_xyz=raw_xyz, gray=gray, sync=sync, t_start=self.t_start, t_stop=self.t_stop,
                          phase_times=phases, errors=errors, subscriber_drops=sync["subscriber_drops"])
+
+
+def _tail_ms(samples: list, t_start: float, t_stop: float) -> float:
+    """How long (ms) before the stop a sensor's newest reading was taken, on its device times mapped onto the
+    rig clock (a reading decoded late still counts where it was taken); from the start when it sent none."""
+    if not samples:
+        return round((t_stop - t_start) * 1000.0, 3)
+    mapped = device_times_on_host_clock([s.t_host for s in samples], [s.t_device_ms for s in samples])
+    taken = mapped[mapped <= t_stop]
+    last = float(taken.max()) if taken.size else t_start
+    return round(max(0.0, t_stop - max(last, t_start)) * 1000.0, 3)
 
 
 def device_times_on_host_clock(t_host, t_device_ms) -> np.ndarray:

@@ -43,12 +43,14 @@ class SessionLock:
         self.path = self.obj_dir / LOCK_NAME
         self.what = what
         self._fd: int | None = None
+        self._made_dir = False
 
     @property
     def held(self) -> bool:
         return self._fd is not None
 
     def acquire(self) -> "SessionLock":
+        self._made_dir = not self.obj_dir.exists()
         self.obj_dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
@@ -74,6 +76,9 @@ class SessionLock:
         fd, self._fd = self._fd, None
         with contextlib.suppress(OSError):
             os.ftruncate(fd, 0)
+            if self._made_dir and [p.name for p in self.obj_dir.iterdir()] == [LOCK_NAME]:
+                self.path.unlink()          # a run that wrote nothing (bad input, no device) leaves nothing
+                self.obj_dir.rmdir()
         os.close(fd)                        # closing the only descriptor releases the flock
 
     def __enter__(self) -> "SessionLock":
@@ -81,6 +86,12 @@ class SessionLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def holding(obj_dir: Path | str, what: str = "collection"):
+    """The object's lock for a block: taken here, or nothing to do when this process already holds it (a
+    command takes it before its devices open; the protocol it runs then finds it held)."""
+    return contextlib.nullcontext() if held_here(obj_dir) else SessionLock(obj_dir, what)
 
 
 def held_here(obj_dir: Path | str) -> bool:

@@ -4,7 +4,7 @@ tactile readings aligned with camera frames?
 Per trial (`trial_report`):
 * frames_expected: the frames of the whole acquisition window, start to stop: the larger of the camera's own
   span, (last - first) * fps + 1 on its timestamps (host times jitter, device times do not), and the window's
-  length * fps less one frame (a frame stamped just across an edge); frames_received: rows recorded.
+  length * fps less EDGE_FRAMES (frames stamped late across an edge); frames_received: rows recorded.
   frames_missing_at_edges: what the window expects beyond the span (a stream that stopped early, a lost tail).
 * dropped: frames the camera sent that never became a row. Two independent counts exist: the driver's
   counters over the trial (device-counter gaps + frames our buffer overflowed) and the sequence gaps seen in
@@ -14,6 +14,8 @@ Per trial (`trial_report`):
 * duplicates: frames delivered twice (same sequence number); they are skipped, not recorded.
 * tactile age p50 / p95 / max (ms): |t_frame - t_reading| of the reading paired with each frame, both sensors.
 * taxel frames missing: taxel CAN frames that did not arrive, as a fraction of all taxel frames expected.
+* ended_silent: the streams that sent nothing after the stop request (a live one always does): each lost its
+  tail, however short, and breaks the verdict.
 * tactile_tail_ms: per sensor, the stop minus its last reading; over TAIL_PERIODS tactile periods it is a
   lost tail (a sensor that fell silent just before the stop, too late for the recorder's loss check).
 * verdict: "ok" or "out_of_limits" against [recording] limits, with one reason per broken limit.
@@ -25,7 +27,8 @@ import numpy as np
 from drivers.frame_gaps import count_gaps
 
 TAXELS = 16
-TAIL_PERIODS = 5        # a sensor silent for longer than this many of its periods before the stop lost its tail
+TAIL_PERIODS = 10       # a sensor silent for longer than this many of its periods before the stop lost its tail
+EDGE_FRAMES = 2         # frames the window may miss at its edges (a frame stamped late across start or stop)
 
 
 def _pct(values: np.ndarray, q: float) -> float:
@@ -36,7 +39,8 @@ def trial_report(*, fps: float, cam_seq: list[int], cam_t_device_ms: list[float]
                  driver_dropped: int, driver_overflowed: int, duplicates: int,
                  tactile_age_ms: np.ndarray, n_sensors: int, tactile_readings: list[int],
                  missing_taxels: int, limits: dict, window_s: float | None = None,
-                 tactile_tail_ms: list[float] | None = None, tactile_period_ms: float = 10.0) -> dict:
+                 tactile_tail_ms: list[float] | None = None, tactile_period_ms: float = 10.0,
+                 ended_silent: list[str] | None = None) -> dict:
     """Build the report. `tactile_age_ms` is (T, n_sensors), NaN where a sensor had no reading at all;
     `tactile_readings[k]` counts sensor k's native readings over the trial; `limits` is cfg["recording"]."""
     n = len(cam_seq)
@@ -54,7 +58,7 @@ def trial_report(*, fps: float, cam_seq: list[int], cam_t_device_ms: list[float]
         intervals = host_intervals = np.zeros(0)
     span_expected = expected
     if window_s is not None and fps > 0:
-        expected = max(expected, int(np.floor(window_s * fps + 1e-9)) - 1)
+        expected = max(expected, int(np.floor(window_s * fps + 1e-9)) - EDGE_FRAMES)
     gaps = count_gaps(cam_seq, cam_t_device_ms, fps)      # numbers decide; time only where they reset
     dropped = max(gaps.dropped, int(driver_dropped) + int(driver_overflowed))
 
@@ -73,6 +77,7 @@ def trial_report(*, fps: float, cam_seq: list[int], cam_t_device_ms: list[float]
         "frames_missing_at_edges": expected - span_expected,
         "tactile_tail_ms": list(tactile_tail_ms) if tactile_tail_ms is not None else None,
         "tactile_tail_limit_ms": round(TAIL_PERIODS * tactile_period_ms, 3),
+        "ended_silent": list(ended_silent or []),
         "dropped": dropped,
         "dropped_seq_gaps": seq_gaps,
         "dropped_by_number": gaps.by_number,
@@ -103,6 +108,9 @@ def verdict_reasons(rep: dict, limits: dict) -> list[str]:
         return ["no camera frames were recorded"]
     if rep["dropped"] > limits["max_dropped_frames"]:
         reasons.append(f"{rep['dropped']} camera frames dropped (limit {limits['max_dropped_frames']})")
+    if rep.get("ended_silent"):
+        reasons.append(f"{', '.join(rep['ended_silent'])} sent nothing after the stop: the stream ended during the "
+                       f"trial (a lost tail)")
     edges = rep.get("frames_missing_at_edges") or 0
     if edges > limits["max_dropped_frames"]:
         reasons.append(f"{edges} camera frames missing at the start or end of the acquisition window (limit "

@@ -45,5 +45,6 @@ class SimHooks(Hooks):
 def rig_hooks(built, assume_yes: bool = False) -> Hooks:
     if not built.is_mock:
         return OperatorHooks(assume_yes=assume_yes)
-    faults = parse_faults(built.cfg["sim"]["faults"])           # [sim] faults and --fault: rehearsed faults
+    # [sim] faults and --fault: rehearsed faults (rig/sim_faults.py)
+    faults = parse_faults(built.cfg["sim"]["faults"], built.cfg["sim"]["arm"])
     return combine(SimHooks(built.sim), FaultHooks(built.sim, faults) if faults else None)

@@ -32,6 +32,8 @@ KINDS: dict[str, tuple[str, float | None]] = {
     "disconnect": ("the arm's command socket drops (every call fails: not connected)", None),
 }
 
+ARM_KINDS = ("collision", "arm_error", "gripper_error", "disconnect")    # act on the in-process simulated arm
+
 _SPEC = re.compile(r"^(?P<kind>[a-z_]+)(?:=(?P<value>[0-9.]+))?@(?P<phase>[a-z]+)(?:\+(?P<frames>[0-9]+))?$")
 
 
@@ -69,11 +71,18 @@ def parse_fault(text: str) -> Fault:
     return Fault(kind=kind, value=value, phase=phase, frames=int(m["frames"] or 0))
 
 
-def parse_faults(specs) -> list[Fault]:
+def parse_faults(specs, arm_mode: str = "inprocess") -> list[Fault]:
+    """The faults of `[sim] faults` (plus --fault); arm faults need `[sim] arm = "inprocess"` (the simulated
+    XArmAPI object whose fault methods they call)."""
     if not isinstance(specs, list) or not all(isinstance(s, str) for s in specs):
         raise FaultSpecError(f"[sim] faults must be a list of strings such as [\"camera_unplug@lift+5\"], got "
                              f"{specs!r}")
-    return [parse_fault(s) for s in specs]
+    faults = [parse_fault(s) for s in specs]
+    arm = [f.spec for f in faults if f.kind in ARM_KINDS]
+    if arm and arm_mode != "inprocess":
+        raise FaultSpecError(f"fault {arm[0]}: arm faults are rehearsed with [sim] arm = \"inprocess\" (this config "
+                             f"has \"{arm_mode}\")")
+    return faults
 
 
 def inject(sim, fault: Fault) -> None:

@@ -34,9 +34,6 @@ crop = [80, 0, 480, 360]
 out_width = 320
 out_height = 240
 
-[tactile]
-baseline_s = 0.1
-
 [protocol]
 approach_height_mm = 20.0
 open_margin_mm = 3.0
@@ -67,8 +64,8 @@ def _setup(tmp_path: Path) -> tuple[Path, Path]:
     return data, config
 
 
-def _rig(data: Path, config: Path, *extra: str) -> int:
-    return main(["collect", "--mock", "--sim-speed", "max", "--quiet", "--object", OBJECT, "--data", str(data),
+def _rig(data: Path, config: Path, *extra: str, speed: str = "max") -> int:
+    return main(["collect", "--mock", "--sim-speed", speed, "--quiet", "--object", OBJECT, "--data", str(data),
                  "--trials", "2", "--config", str(config), "--resume", *extra])
 
 
@@ -152,6 +149,7 @@ def test_kill_9_at_random_moments_then_resume_loses_nothing(tmp_path):
 
 
 STREAM_FAULTS = [(kind, phase) for kind in ("camera_unplug", "tactile_silence") for phase in rig.sim_faults.PHASES]
+REAL_TIME = ("camera_unplug@lift+2", "tactile_silence@settle+2")
 
 
 @pytest.fixture
@@ -203,7 +201,11 @@ def test_lost_streams_and_arm_faults_are_never_committed_as_ok_and_resume_comple
     for spec, needles in cases:
         before = set(completed(obj))
         arm_log.clear()
-        code = _rig(data, config, "--fault", spec)
+        # Two in real time: a lost stream is one silent for the bound on the rig clock and in real time (at
+        # unlimited speed the simulated clock may run ahead of a reader the machine starved), so only there do
+        # the two clocks agree on how soon it was seen.
+        real_time = spec in REAL_TIME
+        code = _rig(data, config, "--fault", spec, speed="1" if real_time else "max")
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1 and err[0].startswith("rig: error: "), (spec, err)
         assert any(needle in err[0] for needle in needles), (spec, err)
@@ -212,7 +214,7 @@ def test_lost_streams_and_arm_faults_are_never_committed_as_ok_and_resume_comple
             assert "arm stop afterwards was not confirmed" in err[0], err
         else:
             assert _stopped_after_fault(arm_log), (spec, arm_log)
-        if "stream lost" in err[0]:
+        if real_time:
             gap, limit = map(int, re.search(r"nothing for (\d+) ms \(limit (\d+) ms", err[0]).groups())
             assert gap <= 3 * limit, (spec, err[0])               # seen within a few frame periods, not 2 s
         for name in set(completed(obj)) - before:                # a trial committed under the fault: flagged
@@ -222,7 +224,7 @@ def test_lost_streams_and_arm_faults_are_never_committed_as_ok_and_resume_comple
         assert len(partial) == 1, (spec, partial)
         marker = (partial[0] / "INCOMPLETE").read_text()
         assert "arm stop" in marker, (spec, marker)
-    assert _rig(data, config, "--fault", "can_errors=5@lift+2") == 0
+    assert _rig(data, config, "--fault", "can_errors=5@lift+2") == 0, capsys.readouterr().err
     _assert_complete(obj, 2)
     errors = [_meta(obj / name)["sync"]["tactile_errors"] for name in completed(obj)]
     assert [5, 5] in errors, errors

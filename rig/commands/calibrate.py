@@ -6,6 +6,7 @@ import argparse
 
 from protocols.calibration import calibrate
 from protocols.hooks import combine
+from protocols.session_lock import SessionLock
 from rig.app_hooks import rig_hooks
 from rig.commands.acquire_common import ProgressBar, arm_stopped_after, check_data_dir, resolve_object
 from rig.commands.common import add_rig_args, load_cfg_from_args, sim_speed_from_args
@@ -42,7 +43,9 @@ def run(args: argparse.Namespace) -> int:
     data_dir = check_data_dir(args.data)
     info, spec = resolve_object(args, cfg, data_dir)      # refuses an object wider than the gripper's opening
     speed = sim_speed_from_args(args)
-    with open_view(args) as view, build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
+    # One writer per object, taken before any device opens: a second process never touches the arm.
+    with SessionLock(data_dir / info.name), open_view(args) as view, \
+            build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
         built.devices.arm.enable()
         bar = ProgressBar(f"calibrate {info.name}", args.max_attempts, quiet=args.quiet)
         try:

@@ -6,6 +6,7 @@ import argparse
 from protocols.collection import MANIFEST, check_resumable, plan_widths, read_manifest, run_collection
 from protocols.hooks import combine
 from protocols.registry import upsert_object
+from protocols.session_lock import SessionLock
 from protocols.widths import parse_widths
 from rig.app_hooks import rig_hooks
 from rig.commands.acquire_common import ProgressBar, arm_stopped_after, check_data_dir, resolve_object
@@ -133,7 +134,9 @@ def run(args: argparse.Namespace) -> int:
         if args.resume:
             check_resumable(manifest, session, info, planned, bool(widths), args.trials is not None)
     speed = sim_speed_from_args(args)
-    with open_view(args) as view, build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
+    # One writer per object, taken before any device opens: a second process never touches the arm.
+    with SessionLock(data_dir / info.name), open_view(args) as view, \
+            build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=speed) as built:
         hooks, reflex = rig_hooks(built, args.yes), None
         if args.monitor:
             reflex = _slip_reflex(args, built.devices.clock)      # a bad model fails here, before any motion

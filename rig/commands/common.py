@@ -31,7 +31,7 @@ def load_cfg_from_args(args) -> dict:
         cfg["sim"]["catalog"] = args.objects
     cfg["sim"]["faults"] = list(cfg["sim"]["faults"]) + list(getattr(args, "fault", None) or [])
     try:
-        faults = parse_faults(cfg["sim"]["faults"])
+        faults = parse_faults(cfg["sim"]["faults"], cfg["sim"]["arm"])
     except FaultSpecError as exc:
         raise UserError(str(exc)) from None
     if faults and not getattr(args, "mock", True):         # (sim-collect has no --mock: it is simulated)
