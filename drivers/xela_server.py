@@ -104,7 +104,7 @@ class XelaServerSensors(TactileReadings):
             return
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=_JOIN_S)
+            self._thread.join(timeout=self.connect_timeout_s + _JOIN_S)      # it may be inside a connect
             self._thread = None
         with self._cond:
             self._running = False

@@ -83,7 +83,7 @@ class SimXelaServer:
         self.reader.stop()
 
     def _listen(self) -> None:
-        self._server = serve(self._handler, HOST, self._port, compression=None)
+        self._server = serve(self._handler, HOST, self._port, compression=None, close_timeout=1.0)
         self._port = self._server.socket.getsockname()[1]
         self._serve_thread = threading.Thread(target=self._server.serve_forever, name="sim-xela-ws", daemon=True)
         self._serve_thread.start()
