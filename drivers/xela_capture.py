@@ -6,11 +6,11 @@ candump `.log`, Vector `.asc`, `.blf`, `.csv`, `.trc`, SQLite `.db`). It writes 
 with the bus's own timestamps, into a hidden `.partial` file next to the target, renamed into place only when
 the capture is complete: an interrupted recording never leaves a file that looks whole.
 
-Playback (`ReplayBus`) is a python-can bus (a `can.BusABC`) over `can.LogReader` (any format it reads), so the XELA driver's own bus
-code path runs unchanged: its reader thread calls `recv(timeout)` and gets the capture's frames with their
-original timestamps, paced at the original timing (frame k comes out at start + (t_k - t_0) / speed of wall
-time). `recv` never waits past its timeout: a long pause in the capture is a silent bus, as it was when
-recorded. After the last frame the bus stays silent and `ended` is true. It cannot send.
+Playback (`ReplayBus`) is a python-can bus (a `can.BusABC`) over `can.LogReader` (any format it reads), so the
+XELA driver's own bus code path runs unchanged: its reader thread calls `recv(timeout)` and gets the capture's
+frames with their original timestamps, paced at the original timing (frame k comes out at start + (t_k - t_0)
+of wall time). `recv` never waits past its timeout: a long pause in the capture is a silent bus, as it was
+when recorded. After the last frame the bus stays silent and `ended` is true. It cannot send.
 """
 from __future__ import annotations
 
@@ -48,14 +48,11 @@ def open_capture(path: str | os.PathLike):
 class ReplayBus(can.BusABC):
     """A capture file played back as a receive-only CAN bus with its original timing."""
 
-    def __init__(self, channel: str, speed: float = 1.0, **kwargs):
+    def __init__(self, channel: str, **kwargs):
         path = Path(channel)
-        if not speed > 0:
-            raise TactileError(f"replay speed must be > 0 (got {speed})")
         self._reader = open_capture(path)
         self._messages = iter(self._reader)
         self.path = path
-        self.speed = float(speed)
         self.channel_info = f"replay of {path.name}"
         self.frames_replayed = 0
         self.ended = False
@@ -77,13 +74,12 @@ class ReplayBus(can.BusABC):
     def _recv_internal(self, timeout: float | None):
         msg = self._next()
         if msg is None:                                 # the capture ended: a silent bus
-            if timeout:
-                time.sleep(timeout)
+            time.sleep(0.05 if timeout is None else timeout)
             return None, False
         now = time.monotonic()
         if self._t0 is None:
             self._t0 = (now, msg.timestamp)
-        due = self._t0[0] + (msg.timestamp - self._t0[1]) / self.speed
+        due = self._t0[0] + (msg.timestamp - self._t0[1])
         wait = due - now
         if wait > 0:
             if timeout is not None and wait > timeout:
