@@ -285,7 +285,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
     agreement = {}
     load_before = load_average()
     print("bench monitor: the machine's fp32 GEMM rate ...", file=out, flush=True)
-    rates = {t: gemm_rate(t, floor_seconds) for t in sorted({1, monitor_threads})}
+    rates = {t: gemm_rate(t, floor_seconds) for t in sorted({1, monitor_threads, os.cpu_count() or 1})}
     gflop = {bb: backbone_gflop(p.backbone, *_input_size(p)) for bb, p in parts_by_config.items()
              if p.backbone is not None}
     scratch = Path(tempfile.mkdtemp(prefix="rig-bench-monitor-"))
@@ -326,7 +326,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
             for bb, p in parts_by_config.items():
                 if p.backbone is not None:
                     w, h = _input_size(p)
-                    engine_rows += measure_engines(f"{p.backbone.name}@{w}x{h}", p.backbone, w, h, rates,
+                    engine_rows += measure_engines(f"{p.backbone.name}@{w}x{h}", p.backbone, w, h, tuple(rates),
                                                    reps=engine_reps, engines=engines, out=out)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
@@ -353,8 +353,8 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
         lines.append("")
     if engine_rows:
         lines += ["The backbone alone, every engine installed, side by side (no simulator; the variants take turns "
-                  f"frame by frame, {engine_reps} frames each; max abs diff: features against eager fp32 on a fresh "
-                  "random input):", "", *format_engine_table(engine_rows), "", *winners(engine_rows), ""]
+                  f"frame by frame, {engine_reps} frames each, each turn after one GEMM that measures the rate of "
+                  "that moment; max abs diff: features against eager fp32 on a fresh random input):", "", *format_engine_table(engine_rows), "", *winners(engine_rows), ""]
     lines += ["Latency: camera frame's host time to the decision, on the rig clock; the monitor's own: from the "
               "recorder handing the frame over to the decision (the rest is the driver's crop and resize and the "
               "recorder's hand-off, paid with or without a monitor). Skipped: frames the monitor "

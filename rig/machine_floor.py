@@ -14,6 +14,7 @@ from what the arithmetic allows, whatever the machine.
 """
 from __future__ import annotations
 
+import functools
 import os
 import time
 from dataclasses import dataclass
@@ -56,6 +57,20 @@ def gemm_rate(threads: int, seconds: float = 2.0, sizes=GEMM_SIZES) -> GemmRate:
     finally:
         torch.set_num_threads(prev)
     return GemmRate(int(threads), best, count)
+
+
+@functools.lru_cache(maxsize=len(GEMM_SIZES))
+def _matrices(n: int) -> tuple:
+    gen = torch.Generator().manual_seed(0)
+    return torch.randn(n, n, generator=gen), torch.randn(n, n, generator=gen)
+
+
+def gemm_once(n: int = GEMM_SIZES[0]) -> float:
+    """GFLOP/s of one n x n fp32 product on torch's current threads (a probe between other timings)."""
+    a, b = _matrices(n)
+    t0 = time.perf_counter()
+    torch.matmul(a, b)
+    return 2.0 * n ** 3 / (time.perf_counter() - t0) / 1e9
 
 
 def backbone_gflop(backbone: torch.nn.Module, width: int, height: int) -> float:

@@ -3,6 +3,7 @@ the backbone's floor beside each row, the fastest-vs-fp32 replay, the engine tab
 stay fast), and its section of a BENCHMARKS.md that keeps every other section."""
 import io
 import math
+import os
 
 from rig.bench_monitor import SECTION_END, SECTION_START, run_bench
 
@@ -24,8 +25,8 @@ def test_bench_monitor_measures_both_modes_and_rewrites_only_its_own_section(tmp
         assert len(r.latency_ms) == r.frames_monitored and min(r.latency_ms) >= 0
         assert all(0 <= own <= lat + 1e-9 for own, lat in zip(r.own_latency_ms, r.latency_ms))
         assert r.slipping_trials + r.stable_trials == r.trials
-        (threads, floor_ms), = r.floor_ms                # one thread: one floor, 0.24 GFLOP at the GEMM rate
-        assert threads == 1 and 0.05 < floor_ms < 100
+        floors = dict(r.floor_ms)                       # one thread and all: 0.24 GFLOP at each GEMM rate
+        assert sorted(floors) == sorted({1, os.cpu_count()}) and all(0.05 < ms < 100 for ms in floors.values())
     assert rows[0].backend.startswith("eager fp32") and "heads eager" in rows[0].backend
     text = doc.read_text()
     assert "<!-- other -->\nkept\n<!-- /other -->" in text and "stale" not in text
@@ -33,13 +34,14 @@ def test_bench_monitor_measures_both_modes_and_rewrites_only_its_own_section(tmp
     section = text.split(SECTION_START)[1].split(SECTION_END)[0]
     table = [line for line in section.splitlines() if line.startswith("| resnet18 | 64x48 |")]
     assert len(table) == 2 and "| fp32 |" in table[0] and "| fastest |" in table[1]
-    assert all(line.rstrip(" |").endswith("(1 thr)") for line in table)      # the floor beside every row
+    assert all(line.rstrip(" |").endswith(f"({os.cpu_count()} thr)") for line in table)  # floor beside every row
     assert "GFLOP/s" in section and "Load average" in section
     engines = [line.split("|") for line in section.splitlines() if line.startswith("| resnet18@64x48 | 0.2")]
-    assert [(e[3].strip(), int(e[5])) for e in engines] == [("torch eager", 1), ("torch jit", 1)]
-    assert all(float(e[10]) <= 1e-4 and float(e[9]) > 0 for e in engines)   # diff vs eager, median / floor
+    assert [(e[3].strip(), int(e[5])) for e in engines][:2] == [("torch eager", 1), ("torch jit", 1)]
+    assert all(float(e[11]) <= 1e-4 and float(e[9]) > 0 and float(e[10]) > 0 for e in engines)  # diff, / floor
     assert "fastest torch" in section
-    replay = [line for line in section.splitlines() if line.startswith("| resnet18@64x48 |")]
+    replay = [line for line in section.splitlines()          # the replay's rows: six columns
+              if line.startswith("| resnet18@64x48 |") and len(line.split("|")) == 8]
     assert len(replay) == 1
     max_dp = float(replay[0].split("|")[4])
     assert math.isfinite(max_dp) and max_dp < 1e-3            # the fastest mode computes the same p(slip)
