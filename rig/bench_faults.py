@@ -107,8 +107,8 @@ def _handler(args: argparse.Namespace) -> int:
     print(f"kill-resume: {args.object}, {args.trials} trials, {args.moments} moments (seed {seed}), "
           f"{res['wall_s']} s in {data}")
     for i, r in enumerate(res["rounds"]):
-        print(f"  round {i + 1}: {'SIGKILL' if r['killed'] else 'finished'} at {r['delay_s']:.2f} s, "
-              f"{len(r['completed'])} trials completed")
+        ended = "SIGKILL at" if r["killed"] else f"ended by itself (exit {r['exit']}) before"
+        print(f"  round {i + 1}: {ended} {r['delay_s']:.2f} s, {len(r['completed'])} trials completed")
     before = {name for r in res["rounds"] for name in r["completed"]}
     print(f"  kills landed: {res['kills']} of {args.moments}; completed before a kill: {len(before)}, changed "
           f"since: {len(res['changed'])}; orphans: {len(res['orphans'])}; final resume exit {res['final_exit']}, "

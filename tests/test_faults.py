@@ -20,7 +20,8 @@ import pytest
 import mock.world
 import rig.sim_faults
 from mock.catalog import load_catalog
-from protocols.trial_files import PARTIAL_SUFFIX
+from protocols.hooks import ProtocolError
+from protocols.trial_files import PARTIAL_SUFFIX, TrialWriter
 from rig.bench_faults import collect_command, completed, kill_resume, orphans
 from rig.cli import main
 
@@ -97,25 +98,39 @@ def _assert_complete(obj: Path, trials: int) -> None:
 
 
 def test_one_writer_per_object_and_sigterm_stops_cleanly(tmp_path, capsys):
-    """Two `--resume` on one object: the second refuses in one line naming the first's PID; then SIGTERM mid-
-    trial: exit 143, one line, the trial INCOMPLETE with the arm stopped; a resume completes the collection and
-    every committed trial was written by one process, never by the refused one."""
+    """Two `--resume` on one object: the second refuses in one line naming the first's PID (so does a
+    calibration, and a TrialWriter of this process over the running trial's .partial); then SIGTERM mid-trial:
+    exit 143, one line, the trial INCOMPLETE with the arm stopped; a resume completes the collection and every
+    committed trial was written by one process, never by a refused one."""
     data, config = _setup(tmp_path)
     obj = data / OBJECT
     cmd = collect_command(data, OBJECT, 2, config, None)
-    first = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                             start_new_session=True)
+    # The first in real time, so that it is still running when the two refused processes have started.
+    first = subprocess.Popen([a if a != "max" else "1" for a in cmd], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        _wait_for(lambda: (obj / "trial_000.partial").is_dir(), first, "the first trial started")
-        second = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-        assert second.returncode == 2
-        lines = second.stderr.strip().splitlines()
-        assert len(lines) == 1 and f"PID {first.pid}" in lines[0] and "another rig process" in lines[0], lines
+        _wait_for(lambda: (obj / ".session.lock").is_file() and (obj / ".session.lock").read_text().strip()
+                  == str(first.pid), first, "the first collection took the lock")
+        calibrate = [sys.executable, "-m", "rig.cli", "calibrate-critical-width", "--mock", "--sim-speed", "max",
+                     "--quiet", "--object", OBJECT, "--data", str(data), "--config", str(config)]
+        others = [subprocess.Popen(c, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                  for c in (cmd, calibrate)]
+        for other in others:
+            _, err = other.communicate(timeout=120)
+            lines = err.strip().splitlines()
+            assert other.returncode == 2, lines
+            assert len(lines) == 1 and f"PID {first.pid}" in lines[0] and "another rig process" in lines[0], lines
+        assert first.poll() is None, "the first collection ended before the refusals could be checked"
         assert (obj / ".session.lock").read_text().strip() == str(first.pid)
 
-        # SIGTERM in the middle of the second trial's recording.
+        # The running trial's .partial is the holder's: another writer may not replace it.
         _wait_for(lambda: len(list((obj / "trial_001.partial" / "color").glob("*.jpg"))) >= 10, first,
                   "the second trial recorded frames")
+        with pytest.raises(ProtocolError, match=f"PID {first.pid}"):
+            TrialWriter(obj / "trial_001")
+        assert (obj / "trial_001.partial" / "color").is_dir()
+
+        # SIGTERM in the middle of the second trial's recording.
         os.killpg(first.pid, signal.SIGTERM)
         _, err = first.communicate(timeout=60)
     finally:
