@@ -7,8 +7,8 @@ when the fingers stall). This driver is the one place that knows all that (REFER
 
 * Every public call returns or raises within a stated bound (README "Arm driver time bounds"):
   `command_timeout_s` for a query or command (stop() included), the motion timeout (computed from distance,
-  speed and acceleration plus a margin, or `timeout_s`) for a motion plus two `command_timeout_s` for a last
-  state read and the stop that ends a failed motion, `gripper_timeout_s` for a waited gripper move,
+  speed and acceleration plus a margin, or `timeout_s`) for a motion plus two `command_timeout_s` for a poll
+  in flight at the deadline and the stop that ends a failed motion, `gripper_timeout_s` for a waited gripper move,
   `connect_timeout_s` for connect().
   Each SDK call runs on a worker thread that we stop waiting for at the call's deadline (`_SdkCalls`); a
   controller that does not answer becomes ArmCommTimeout, never a hang, and no error path asks again after a
@@ -284,7 +284,9 @@ class _Job:
 class _SdkCalls:
     """Runs SDK calls on worker threads so that the caller can stop waiting at a deadline. A worker whose call
     outlived its caller finishes it (the SDK's own reply timeouts end every single request) and then serves
-    the next call; a call never waits for a busy worker, so stop() gets through while a move is stuck."""
+    the next call; a call never waits for a busy worker, so stop() gets through while a move is stuck. A worker
+    that finishes while no other is idle starts a spare first, so the call after an abandoned one rarely pays
+    for starting a thread (on a loaded machine that alone can take a good part of a command timeout)."""
 
     def __init__(self, name: str):
         self._name = name
@@ -292,13 +294,17 @@ class _SdkCalls:
         self._lock = threading.Lock()
         self._closed = False
 
+    def _start_worker(self) -> queue.SimpleQueue:
+        inbox: queue.SimpleQueue = queue.SimpleQueue()
+        threading.Thread(target=self._work, args=(inbox,), name=self._name, daemon=True).start()
+        return inbox
+
     def submit(self, fn: Callable, args: tuple = (), kwargs: dict | None = None) -> _Job:
         job = _Job(fn, args, kwargs or {})
         with self._lock:
             inbox = self._idle.pop() if self._idle else None
         if inbox is None:
-            inbox = queue.SimpleQueue()
-            threading.Thread(target=self._work, args=(inbox,), name=self._name, daemon=True).start()
+            inbox = self._start_worker()
         inbox.put(job)
         return job
 
@@ -315,6 +321,12 @@ class _SdkCalls:
             with self._lock:
                 if self._closed:
                     return
+                spare = not self._idle           # the other workers are busy (an abandoned call holds one)
+            if spare:
+                spare_inbox = self._start_worker()
+            with self._lock:
+                if spare:
+                    self._idle.append(spare_inbox)
                 self._idle.append(inbox)
 
     def close(self) -> None:
@@ -416,14 +428,14 @@ class XArmDriver:
     @contextlib.contextmanager
     def _bounded(self, seconds: float, fresh: bool = False):
         """Every SDK call inside this block ends by now + seconds (or the enclosing block's earlier deadline,
-        unless `fresh`: the stop that ends a failed motion gets its own bound). A deadline is a pair: on our
-        clock and on the host's monotonic clock (the SDK's own timeouts run there); a call is abandoned once
-        both have passed. On hardware the two are the same clock; on the simulated rig it keeps a fast
-        simulation from abandoning network calls early."""
+        unless `fresh`: the stop that ends a failed motion gets its own bound). Deadlines of SDK calls run on the
+        host's monotonic clock, where the SDK's own reply timeouts run (on hardware that is the rig clock; on
+        the simulated rig a network call takes wall time whatever the simulation speed); motion deadlines run
+        on the rig clock."""
         outer = getattr(self._budget, "deadline", None)
-        deadline = (self.clock.now() + seconds, time.monotonic() + seconds)
+        deadline = time.monotonic() + seconds
         if outer is not None and not fresh:
-            deadline = (min(deadline[0], outer[0]), min(deadline[1], outer[1]))
+            deadline = min(deadline, outer)
         self._budget.deadline = deadline
         try:
             yield deadline
@@ -432,22 +444,20 @@ class XArmDriver:
 
     def _sdk(self, what: str, fn: Callable, *args, **kwargs) -> Any:
         """One SDK call, abandoned with ArmCommTimeout at min(now + command_timeout_s, the block's deadline)."""
-        clock_deadline = self.clock.now() + self.command_timeout_s
-        wall_deadline = time.monotonic() + self.command_timeout_s
+        deadline = time.monotonic() + self.command_timeout_s
         outer = getattr(self._budget, "deadline", None)
         if outer is not None:
-            clock_deadline, wall_deadline = min(clock_deadline, outer[0]), min(wall_deadline, outer[1])
+            deadline = min(deadline, outer)
         if not self._owns_sdk and what != "connect":
             # The in-process simulator (mock.sim_xarm) answers at once and never blocks: called directly (a
             # hand-off to a worker costs two thread switches, and the simulated physics holds the GIL).
             return fn(*args, **kwargs)
         job = self._calls.submit(fn, args, kwargs)
-        while not job.done.wait(min(max(wall_deadline - time.monotonic(), 0.0), 0.02)):
-            if self.clock.now() >= clock_deadline and time.monotonic() >= wall_deadline:
-                exc = ArmCommTimeout(f"xArm {what}: no reply from the controller at {self.ip} within "
-                                     f"{self.command_timeout_s:g} s: check the controller and the cable", code=3)
-                exc.pending = job.done          # set once the abandoned SDK call has returned
-                raise exc
+        if not job.done.wait(max(deadline - time.monotonic(), 0.0)):
+            exc = ArmCommTimeout(f"xArm {what}: no reply from the controller at {self.ip} within "
+                                 f"{self.command_timeout_s:g} s: check the controller and the cable", code=3)
+            exc.pending = job.done              # set once the abandoned SDK call has returned
+            raise exc
         if job.error is not None:
             raise ArmError(f"xArm {what}: the SDK raised {type(job.error).__name__}: {job.error}") \
                 from job.error
@@ -786,7 +796,7 @@ class XArmDriver:
         seen_moving, idle_polls = False, 0
         try:
             while True:
-                with self._bounded(max(deadline - self.clock.now(), 0.0) + 0.05):
+                with self._bounded(self.command_timeout_s):       # one poll: state, and errors when not moving
                     state = self._get_state()
                     if state == 1:
                         seen_moving, idle_polls = True, 0
@@ -805,16 +815,11 @@ class XArmDriver:
                             self._motion_deadline = None
                             return
                 if self.clock.now() >= deadline:
-                    # One last look (this thread may have been descheduled past the end of the motion): only an
-                    # arm that still moves has run out of time.
-                    with self._bounded(self.command_timeout_s):
-                        moving = self._get_state() == 1
-                        err, _ = self._fresh_errors()
-                        if err:
-                            raise self._controller_exception(err, what)
-                        if not moving:
-                            self._motion_deadline = None
-                            return
+                    # Only an arm that still moved at this last poll has run out of time (this thread may have
+                    # been descheduled past the end of the motion, with one idle poll seen instead of two).
+                    if state != 1:
+                        self._motion_deadline = None
+                        return
                     raise ArmTimeout(f"xArm {what} still running at its deadline "
                                      f"({deadline - started:.1f} s): the arm has been stopped", code=100)
                 self.clock.sleep(0.02)
@@ -827,7 +832,7 @@ class XArmDriver:
     def move_to(self, pose: Sequence[float], speed_mm_s: float, acc_mm_s2: float,
                 timeout_s: float | None = None) -> None:
         """Linear move to a Cartesian pose; blocks until it ends. Bound: the motion timeout (`timeout_s` or the
-        computed duration x 1.25 + motion_margin_s), plus 2 x command_timeout_s (a last read, the stop).
+        computed duration x 1.25 + motion_margin_s), plus 2 x command_timeout_s (a poll in flight, the stop).
         Raises ArmLimitError before sending anything if the target is outside the box."""
         target = self._check_pose(pose, "move_to")
         self._move(target, speed_mm_s, acc_mm_s2, timeout_s, wait=True, what="move_to")
@@ -848,7 +853,7 @@ class XArmDriver:
 
     def wait_motion(self, timeout_s: float | None = None) -> None:
         """Block until the arm stops moving, polling the controller on our clock (default bound: the deadline
-        of the last move started with wait=False), plus 2 x command_timeout_s (a last read, the stop). On
+        of the last move started with wait=False), plus 2 x command_timeout_s (a poll in flight, the stop). On
         timeout the arm is stopped and ArmTimeout raised; a controller error during the motion stops the arm
         and raises its ArmError; a stop() just ends the wait."""
         self._require_api()
