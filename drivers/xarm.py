@@ -37,8 +37,9 @@ when the fingers stall). This driver is the one place that knows all that (REFER
 * the serial number is the arm's own, from get_robot_sn() (the SDK's `sn` is the type code that the
   version string carries, shared by many arms).
 
-All timeouts and `t_host` run on the clock passed in (the simulated rig passes its simulated clock together
-with mock.sim_xarm.SimXArmAPI as `api`, or the real SDK connected to mock.xarm_controller).
+Motion and gripper timeouts and `t_host` run on the clock passed in (the simulated rig passes its simulated
+clock together with mock.sim_xarm.SimXArmAPI as `api`, or the real SDK connected to mock.xarm_controller); the
+bound of a single SDK call runs on the host's monotonic clock, where the SDK's own reply timeouts run.
 
 Stop and re-enable: stop() sets state 4 (the arm halts where it is, motors stay on). The next motion command
 re-arms it with set_state(0) on its own when the stop was ours; after a controller error (collision, e-stop)
