@@ -271,7 +271,7 @@ def test_rig_devices_mock_through_the_protocol_path_shows_the_real_serial(tmp_pa
     assert "fw v2.5.0" in arm_line and "xarm-python-sdk 1.18.4" in arm_line
 
 
-def test_rig_collect_mock_runs_end_to_end_through_the_protocol_controller(tmp_path):
+def test_rig_collect_mock_runs_end_to_end_through_the_protocol_controller(tmp_path, capsys):
     from protocols.trial_files import list_trials
     from rig.cli import main
     name = "can"
@@ -283,8 +283,9 @@ def test_rig_collect_mock_runs_end_to_end_through_the_protocol_controller(tmp_pa
         f'[{name}]\ncategory = "{spec.category}"\nwidth_mm = {spec.width_mm}\nmass_g = {spec.mass_g}\n'
         f'critical_width_mm = {critical}\nnotes = ""\n[{name}.calibration]\nmethod = "test"\n'
         f'bracket = [{critical - 0.1}, {critical + 0.1}]\nattempts = 1\ntolerance = 0.5\nconverged = true\n')
-    assert main(["collect", "--mock", "--config", str(_protocol_config(tmp_path)), "--sim-speed", "max",
-                 "--quiet", "--object", name, "--data", str(data), "--trials", "2"]) == 0
+    code = main(["collect", "--mock", "--config", str(_protocol_config(tmp_path)), "--sim-speed", "max",
+                 "--quiet", "--object", name, "--data", str(data), "--trials", "2"])
+    assert code == 0, capsys.readouterr().err
     trials = [t for t in list_trials(data) if not t.flagged]
     assert len(trials) == 2
     arm = next(d for d in trials[0].meta["devices"] if d["kind"] == "arm")
