@@ -12,12 +12,15 @@ import time
 
 import pytest
 
-from drivers.errors import ArmCommTimeout, ArmError, ArmStopUnconfirmed, ArmTimeout, DeviceError, NoDevice
-from drivers.xarm import ArmCollision, ArmJointLimit, GripperCommError, GripperError, XArmDriver
+from drivers.errors import ArmCommTimeout, ArmStopUnconfirmed, ArmTimeout, DeviceError, NoDevice
+from drivers.xarm import ArmCollision, ArmJointLimit, GripperCommError, GripperError, XArmDriver, load_sdk
 from mock.catalog import load_catalog
 from mock.simclock import SimClock
 from mock.world import World
 from mock.xarm_controller import COMMAND_PORT, XArmController
+from protocols.trial_files import list_trials
+from rig.cli import main
+from rig.log_setup import configure
 
 CATALOG = load_catalog()
 T = 0.3                       # command_timeout_s of these tests
@@ -263,7 +266,6 @@ def _protocol_config(tmp_path):
 
 
 def test_rig_devices_mock_through_the_protocol_path_shows_the_real_serial(tmp_path, capsys):
-    from rig.cli import main
     assert main(["devices", "--mock", "--config", str(_protocol_config(tmp_path)), "--sim-speed", "max",
                  "--seconds", "1"]) in (0, 1)             # the rates verdict is test_devices_cli's business
     arm_line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith("arm"))
@@ -272,8 +274,6 @@ def test_rig_devices_mock_through_the_protocol_path_shows_the_real_serial(tmp_pa
 
 
 def test_rig_collect_mock_runs_end_to_end_through_the_protocol_controller(tmp_path, capsys):
-    from protocols.trial_files import list_trials
-    from rig.cli import main
     name = "can"
     spec = CATALOG[name]
     critical = spec.critical_opening_mm()
@@ -314,7 +314,6 @@ def test_a_service_that_is_not_an_xarm_controller_is_named_so():
 
 
 def test_sdk_log_records_reach_our_logging_and_never_stdout(capsys, caplog):
-    from drivers.xarm import load_sdk
     load_sdk()                                         # the quiet import: the SDK prints on import
     from xarm.core.utils.log import logger as sdk_logger
     capsys.readouterr()
@@ -326,7 +325,6 @@ def test_sdk_log_records_reach_our_logging_and_never_stdout(capsys, caplog):
 
 
 def test_rig_log_file_and_verbose_carry_the_sdk_records(tmp_path, capsys):
-    from rig.log_setup import configure
     log_file = tmp_path / "rig.log"
     try:
         configure(verbose=1, log_file=str(log_file))
