@@ -114,7 +114,9 @@ def inject(sim, fault: Fault) -> None:
 
 
 class FaultHooks(Hooks):
-    """Counts each trial's recorded frames per phase and fires every armed fault at its frame."""
+    """Counts each trial's recorded frames per phase and fires every armed fault at its frame. It listens in the
+    recorder's camera thread (Recorder.listen: every frame, in order, none dropped), so a fault lands on its
+    frame at any simulation speed; the fault methods only set the simulated devices' fault state."""
 
     def __init__(self, sim, faults: list[Fault]):
         self.sim = sim
@@ -123,8 +125,9 @@ class FaultHooks(Hooks):
 
     def on_trial_start(self, ctx: TrialContext) -> None:
         self._counts = {}
+        ctx.recorder.listen(lambda item: self._on_frame(ctx, item.row))
 
-    def on_frame(self, ctx: TrialContext, row: dict) -> str | None:
+    def _on_frame(self, ctx: TrialContext, row: dict) -> None:
         phase = row.get("phase")
         n = self._counts.get(phase, 0)
         self._counts[phase] = n + 1
@@ -133,4 +136,3 @@ class FaultHooks(Hooks):
                 fault.fired = True
                 ctx.events.append([round(float(row.get("t", 0.0)), 4), f"simulated fault {fault.spec}"])
                 inject(self.sim, fault)
-        return None

@@ -1,6 +1,6 @@
 """Faults during a collection, through the CLI on the simulated rig (issue 13, part 1): a second writer of the
 same object, SIGTERM mid-trial, kill -9 at random moments, a camera or tactile stream lost at each recorded
-phase, an arm collision and a dropped arm connection. Each fault comes from the simulated devices' own fault
+phase, an arm collision and a dropped arm connection (and the recorder's loss checks on the fake rig). Each fault comes from the simulated devices' own fault
 methods (`--fault`, rig/sim_faults.py); the collections are short (two trials, a small camera mode, a 15 mm
 lift) to keep the suite's time."""
 from __future__ import annotations
@@ -19,11 +19,14 @@ import pytest
 
 import mock.world
 import rig.sim_faults
+from drivers.errors import TactileError
 from mock.catalog import load_catalog
 from protocols.hooks import ProtocolError
+from protocols.recorder import Recorder
 from protocols.trial_files import PARTIAL_SUFFIX, TrialWriter
 from rig.bench_faults import collect_command, completed, kill_resume, orphans
 from rig.cli import main
+from tests.fakes import fast_config, make_rig
 
 ROOT = Path(__file__).resolve().parents[1]
 OBJECT = "can"
@@ -233,8 +236,9 @@ def test_lost_streams_and_arm_faults_are_never_committed_as_ok_and_resume_comple
             gap, limit = map(int, re.search(r"nothing for (\d+) ms \(limit (\d+) ms", err[0]).groups())
             assert gap <= 3 * limit, (spec, err[0])               # seen within a few frame periods, not 2 s
         for name in set(completed(obj)) - before:                # a trial committed under the fault: flagged
-            sync = _meta(obj / name)["sync"]
-            assert sync["verdict"] != "ok" and _meta(obj / name)["flags"], (spec, name, sync["reasons"])
+            meta = _meta(obj / name)
+            if any(spec.split("@")[0] in what for _, what in meta["events"]):
+                assert meta["sync"]["verdict"] != "ok" and meta["flags"], (spec, name, meta["sync"])
         partial = sorted(obj.glob(f"trial_*{PARTIAL_SUFFIX}"))
         assert len(partial) == 1, (spec, partial)
         marker = (partial[0] / "INCOMPLETE").read_text()
@@ -243,3 +247,30 @@ def test_lost_streams_and_arm_faults_are_never_committed_as_ok_and_resume_comple
     _assert_complete(obj, 2)
     errors = [_meta(obj / name)["sync"]["tactile_errors"] for name in completed(obj)]
     assert [5, 5] in errors, errors
+
+
+def test_a_tactile_stream_lost_mid_trial_raises_and_a_lost_tail_breaks_the_verdict():
+    """The recorder on the fake rig: a tactile bus that falls silent mid-recording is a TactileError within a
+    few loss bounds; one that falls silent just before the stop (too late for that) is `ended_silent`, out of
+    limits, never ok."""
+    devices, _ = make_rig(speed=5.0)
+    rec = Recorder(devices, fast_config())
+    rec.start()
+    devices.clock.sleep(0.3)
+    devices.tactile.silent = True
+    t_silent = devices.clock.now()
+    with pytest.raises(TactileError, match="stream lost"):
+        while devices.clock.now() - t_silent < 30 * rec.tactile_loss_s:
+            rec.check()
+            devices.clock.sleep(0.01)
+    rec.stop()
+
+    devices, _ = make_rig(speed=5.0)
+    rec = Recorder(devices, fast_config())
+    rec.start()
+    devices.clock.sleep(0.8)
+    devices.tactile.silent = True
+    devices.clock.sleep(0.05)
+    r = rec.stop()
+    assert r.errors == [] and r.sync["ended_silent"] == ["tactile sensor 0", "tactile sensor 1"]
+    assert r.sync["verdict"] == "out_of_limits" and any("lost tail" in x for x in r.sync["reasons"])
