@@ -282,6 +282,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
         model_note = ("RANDOMLY INITIALISED cnn-mstcn heads and backbones (no --model given): timings are real, "
                       "p(slip) values and the accuracy comparison are not meaningful")
     rows: list[BenchRow] = []
+    row_configs: list[str] = []            # each row's configuration label (a key of parts_by_config)
     agreement = {}
     load_before = load_average()
     print("bench monitor: the machine's fp32 GEMM rate ...", file=out, flush=True)
@@ -289,6 +290,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
     gflop = {bb: backbone_gflop(p.backbone, *_input_size(p)) for bb, p in parts_by_config.items()
              if p.backbone is not None}
     scratch = Path(tempfile.mkdtemp(prefix="rig-bench-monitor-"))
+    engine_rows = []
     t0 = time.monotonic()
     kept: dict[str, list] = {}
     try:
@@ -312,16 +314,14 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
                                                  device=device,
                                                  keep_frames=(mode == modes[0] and isolation == isolations[0]))
                         kept.setdefault(bb, []).extend(trials)
-                        if bb in gflop:
-                            row.floor_ms = tuple((t, r.floor_ms(gflop[bb])) for t, r in rates.items())
                         rows.append(row)
+                        row_configs.append(bb)
         # The replay runs with the simulated rig closed: it measures agreement, not speed.
         if "fastest" in modes and "fp32" in modes:
             for bb, trials in kept.items():
                 if trials:
                     print(f"bench monitor: {bb}: fastest vs fp32 on the recorded frames ...", file=out, flush=True)
                     agreement[bb] = replay_agreement(parts_by_config[bb], trials, monitor_threads)
-        engine_rows = []
         if engines:
             for bb, p in parts_by_config.items():
                 if p.backbone is not None:
@@ -330,13 +330,22 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
                                                    reps=engine_reps, engines=engines, out=out)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+    # The rows' floor: at the best GEMM rate of the whole run (start and engine turns), per thread count; on a
+    # shared machine the start alone can fall in a burst of load (7.7 GFLOP/s at load 12 against ~60 later).
+    best_rate = {t: max([r.gflops] + [e.gflop / e.floor_ms * 1e3 for e in engine_rows if e.threads == t])
+                 for t, r in rates.items()}
+    for row, bb in zip(rows, row_configs):
+        if bb in gflop:
+            row.floor_ms = tuple((t, gflop[bb] / best_rate[t] * 1e3) for t in rates)
     lines = ["#### Output of `rig bench monitor`", "",
              f"Machine: {cpu_model()}, {os.cpu_count()} cores; torch {torch.__version__}, "
-             f"monitor threads {monitor_threads}, monitor device {device}; native bf16: {_bf16()}. Load average (1 / 5 / 15 min) at the "
-             f"start {load_before}, at the end {load_average()}.",
-             "fp32 GEMM rate (torch.matmul, best product of " + ", ".join(
+             f"monitor threads {monitor_threads}, monitor device {device}; native bf16: {_bf16()}. "
+             f"Load average (1 / 5 / 15 min) at the start {load_before}, at the end {load_average()}.",
+             "fp32 GEMM rate (torch.matmul) at the start, best product of " + ", ".join(
                  f"{r.products} on {t} thread(s): {r.gflops:.1f} GFLOP/s" for t, r in rates.items())
-             + "); a backbone's floor = its GFLOP per frame at that rate.",
+             + "; best of the whole run (the engine table's turns included): " + ", ".join(
+                 f"{best_rate[t]:.1f} on {t}" for t in rates)
+             + ". The rows' floor = the backbone's GFLOP per frame at the run's best rate.",
              f"Model: {model_note}.",
              f"Simulated rig at real-time speed, object {object_used}, camera {cfg['camera']['fps']} Hz, "
              f"grasp-lift trials recorded to "
@@ -354,7 +363,8 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
     if engine_rows:
         lines += ["The backbone alone, every engine installed, side by side (no simulator; the variants take turns "
                   f"frame by frame, {engine_reps} frames each, each turn after one GEMM that measures the rate of "
-                  "that moment; max abs diff: features against eager fp32 on a fresh random input):", "", *format_engine_table(engine_rows), "", *winners(engine_rows), ""]
+                  "that moment; max abs diff: features against eager fp32 on a fresh random input):", "",
+                  *format_engine_table(engine_rows), "", *winners(engine_rows), ""]
     lines += ["Latency: camera frame's host time to the decision, on the rig clock; the monitor's own: from the "
               "recorder handing the frame over to the decision (the rest is the driver's crop and resize and the "
               "recorder's hand-off, paid with or without a monitor). Skipped: frames the monitor "
