@@ -1,12 +1,13 @@
 """`--device cpu|cuda|auto`: the CPU by default, auto is the CPU where torch sees no GPU, and cuda asked for
-without one is a one-line error from `rig train` (before anything is read or written) and from the monitor."""
+without one is a one-line error from `rig train` (before anything is read or written) and from the monitor,
+whatever its failure policy."""
 import pytest
 import torch
 
 from rig.cli import main as rig_main
 from rig.compute_device import DEFAULT_DEVICE, pick_device
 from rig.errors import UserError
-from rig.monitor.engine import MonitorError, StreamingMonitor
+from rig.monitor.engine import MonitorError, MonitorWorker, StreamingMonitor
 from rig.train import TrainConfig
 
 
@@ -39,3 +40,7 @@ def test_the_monitor_refuses_cuda_without_a_gpu_before_loading_anything(no_gpu, 
         StreamingMonitor(tmp_path / "no-such-run", device="cuda")
     with pytest.raises(MonitorError, match="not found"):     # auto is the CPU here: the run is looked for
         StreamingMonitor(tmp_path / "no-such-run", device="auto")
+    # a collection that would carry on without a broken model still refuses the option (rig collect)
+    with pytest.raises(MonitorError, match="--device cuda: no CUDA GPU"):
+        MonitorWorker(tmp_path / "no-such-run", on_failure="continue", device="cuda")
+    assert MonitorWorker(tmp_path / "no-such-run", on_failure="continue", device="auto").failed

@@ -669,6 +669,10 @@ class MonitorWorker:
         if on_failure not in FAILURE_POLICIES:
             raise MonitorError(f"monitor failure policy {on_failure!r}: choose one of {', '.join(FAILURE_POLICIES)}")
         check_isolation(isolation)               # a wrong option is refused under either policy
+        try:
+            pick_device(monitor_kwargs.get("device", DEFAULT_DEVICE))    # so is a GPU that is not there
+        except UserError as err:
+            raise MonitorError(str(err)) from None
         self.on_failure = on_failure
         self.clock = clock
         self.queue = DropOldestQueue(queue_size)
