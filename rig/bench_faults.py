@@ -66,16 +66,17 @@ def kill_resume(data: Path, obj: str, trials: int, moments: int, rng: random.Ran
     rounds, t0 = [], time.monotonic()
     for _ in range(moments):
         delay = rng.uniform(0.3, max_delay_s)
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
         try:
-            proc.wait(timeout=delay)
+            _, err = proc.communicate(timeout=delay)
             killed = False
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=30)
+            _, err = proc.communicate(timeout=30)
             killed = True
         rounds.append({"delay_s": round(delay, 3), "killed": killed, "exit": proc.returncode,
-                       "completed": completed(obj_dir)})
+                       "stderr": "" if killed else err.strip(), "completed": completed(obj_dir)})
     final = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=timeout_s)
     after = completed(obj_dir)
     changed = sorted({name for r in rounds for name, fp in r["completed"].items() if after.get(name) != fp})
@@ -108,7 +109,8 @@ def _handler(args: argparse.Namespace) -> int:
           f"{res['wall_s']} s in {data}")
     for i, r in enumerate(res["rounds"]):
         ended = "SIGKILL at" if r["killed"] else f"ended by itself (exit {r['exit']}) before"
-        print(f"  round {i + 1}: {ended} {r['delay_s']:.2f} s, {len(r['completed'])} trials completed")
+        print(f"  round {i + 1}: {ended} {r['delay_s']:.2f} s, {len(r['completed'])} trials completed"
+              + (f": {r['stderr'].splitlines()[-1]}" if r["stderr"] else ""))
     before = {name for r in res["rounds"] for name in r["completed"]}
     print(f"  kills landed: {res['kills']} of {args.moments}; completed before a kill: {len(before)}, changed "
           f"since: {len(res['changed'])}; orphans: {len(res['orphans'])}; final resume exit {res['final_exit']}, "
