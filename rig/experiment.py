@@ -224,14 +224,14 @@ class Experiment:
         resume = (run / "last.pt").exists()
         if run.exists() and not resume:
             shutil.rmtree(run)               # started but no epoch finished: nothing worth keeping
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         weights = None if self.injected else self.settings["backbone"]["weights"]
         tcfg = TrainConfig(dataset=str(ds.root), out=str(run), model=row.model, modality=row.modality,
                            backbone=self.cfg.backbone, backbone_weights=weights,
                            epochs=self.cfg.epochs, lr=self.cfg.lr, batch_size=self.cfg.batch_size,
                            seed=self.cfg.seed, resume=resume, device="cpu", progress=False,
                            kernels=row.kernels, relative=row.relative, tactile_source=row.tactile_source,
-                           class_weights=row.class_weights)
+                           class_weights=row.class_weights, plot=False)
         summary = train(tcfg, backbone=self.backbone, preprocess=self.preprocess,
                         preprocess_id=self.preprocess_id)
         net, _, _ = load_checkpoint(run / "checkpoint.pt")
@@ -253,7 +253,7 @@ class Experiment:
                   "val_loss": summary["best"]["val_loss"], "test_loss": test.pop("loss"),
                   "metrics": compute_metrics(test["y_true"], test["y_pred"]), "windows": test,
                   "val_windows": {k: split["val"][k] for k in ("y_true", "log_odds")},
-                  "seconds": time.perf_counter() - t0}
+                  "seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - cpu0}
         atomic_write_json(run / RESULT, result)
         return result
 
@@ -334,7 +334,8 @@ def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> d
                "fold_accuracy": folds, "fold_interval": t_interval(list(folds.values())),
                "val_accuracy": {r["test"]: r["val_acc"] for r in mine},
                "best_epochs": {r["test"]: r["best_epoch"] for r in mine},
-               "train_seconds": sum(r["seconds"] for r in mine)}
+               "train_seconds": sum(r["seconds"] for r in mine),
+               "train_cpu_seconds": sum(r.get("cpu_seconds", math.nan) for r in mine)}
         if name == SELECTED:
             row["chosen"] = {r["test"]: r["chosen"] for r in mine}
         if name.startswith("late:"):
@@ -352,19 +353,26 @@ def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> d
 
 
 def ablation(rows: list[dict]) -> list[dict]:
-    """For each trained row with options and each of its options: the pooled accuracy it adds over the same row
-    without that option, where that row was run too."""
+    """For each trained row with options: the pooled accuracy its options add over the same model and modality
+    with fewer options, against each largest such subset that was run (one option where that row exists)."""
+    from itertools import combinations
     acc = {r["row"]: r["pooled"]["accuracy"] for r in rows}
     out = []
     for r in rows:
         if r["row"] == SELECTED or r["row"].startswith("late:"):
             continue
-        base = f"{r['model']}/{r['modality']}"
-        for opt in r["options"]:
-            without = base + "".join(f"+{o}" for o in r["options"] if o != opt)
-            if without in acc:
-                out.append({"row": r["row"], "option": opt, "without": without,
-                            "delta": acc[r["row"]] - acc[without]})
+        base, opts = f"{r['model']}/{r['modality']}", list(r["options"])
+        found: list[tuple] = []
+        for size in range(len(opts) - 1, -1, -1):
+            for keep in combinations(opts, size):
+                name = base + "".join(f"+{o}" for o in keep)
+                if name in acc and not any(set(keep) < set(k) for k in found):
+                    found.append(keep)
+        for keep in found:
+            added = [o for o in opts if o not in keep]
+            without = base + "".join(f"+{o}" for o in keep)
+            out.append({"row": r["row"], "option": "+".join(added), "without": without,
+                        "delta": acc[r["row"]] - acc[without]})
     return out
 
 
@@ -412,7 +420,8 @@ def format_report(report: dict) -> str:
         lines += ["", "Ablation: pooled accuracy a change adds over the same row without it (points):", "",
                   "| row | change | without it | accuracy added |", "|---|---|---|---:|"]
         for a in report["ablation"]:
-            lines.append(f"| {a['row']} | {OPTIONS[a['option']]} | {a['without']} | {100 * a['delta']:+.2f} |")
+            change = " + ".join(OPTIONS[o] for o in a["option"].split("+"))
+            lines.append(f"| {a['row']} | {change} | {a['without']} | {100 * a['delta']:+.2f} |")
     lines += ["", f"95 % CI: {report['interval']}."]
     t = report.get("timings") or {}
     if t.get("total_s") is not None:

@@ -160,7 +160,7 @@ def late_fusion(row: LateRow, tactile: dict, visual: dict) -> dict:
             "windows": {"trial": tactile["windows"]["trial"], "start": tactile["windows"]["start"],
                         "y_true": y_true, "y_pred": y_pred,
                         "p_stable": [round(float(1 / (1 + math.exp(-v))), 5) for v in z]},
-            "seconds": 0.0}
+            "seconds": 0.0, "cpu_seconds": 0.0}
 
 
 def select_by_validation(candidates: list[str], by_row: dict[str, dict[str, dict]], folds: list[dict]) -> list[dict]:

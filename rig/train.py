@@ -78,6 +78,8 @@ class TrainConfig:
                                          # raw frames, "tactile_color"; "tactile_change": minus the first frame;
                                          # "tactile_flow": marker flow, rig.gelsight_flow)
     class_weights: bool = False          # cross-entropy weighted by the inverse class frequency of train
+    plot: bool = True                    # RUN/curve.png (matplotlib: ~1-5 s a run, more than a small run's
+                                         # training; rig experiment's many runs keep curve.csv only)
     weight_decay: float = 0.0
     resume: bool = False
     device: str = DEFAULT_DEVICE         # cpu, cuda, auto (rig.compute_device)
@@ -508,7 +510,7 @@ def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, s
                                best=f"{best['val_acc']:.3f}@{best['epoch']}")
         ctx.barrier()
     epochs.close()
-    if ctx.main:
+    if ctx.main and cfg.plot:
         plot_curve(curve, out / "curve.png")     # once at the end: a figure per epoch cost more than the epoch
     summary = {"out": str(out), "best": best, "epochs": cfg.epochs, "backbone": backbone_info,
                "curve": curve, "rank": ctx.rank, "world_size": ctx.world}

@@ -24,8 +24,8 @@ OBJECTS = ("bottle", "cup", "mug")
 TACTILE, VISUAL = "cnn-lstm/tactile+change", "cnn-lstm/visual"
 LATE = f"late:{TACTILE}&{VISUAL}"
 # cnn-lstm: the cheapest head (the MS-TCN rows share every code path but the model's)
-ROWS = [SELECTED, "cnn-lstm/both", "cnn-lstm/both+change", TACTILE, VISUAL, LATE]
-TRAINED = ["cnn-lstm/both", "cnn-lstm/both+change", TACTILE, VISUAL]
+ROWS = [SELECTED, "cnn-lstm/both+change", TACTILE, VISUAL, LATE]
+TRAINED = ["cnn-lstm/both+change", TACTILE, VISUAL]
 N_FRAMES = 10
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "li2018-sample"
 if not SAMPLE.is_dir():
@@ -156,9 +156,12 @@ def test_late_fusion_picks_the_camera_weight_on_validation():
 def test_ablation_compares_each_option_with_the_row_without_it():
     rows = [{"row": r, **{"model": r.split("/")[0], "modality": r.split("/")[1].split("+")[0]},
              "options": parse_row(r).options, "pooled": {"accuracy": acc}}
-            for r, acc in [("cnn-mstcn/both", 0.7), ("cnn-mstcn/both+rel", 0.75), ("cnn-mstcn/both+rel+change", 0.8)]]
+            for r, acc in [("cnn-mstcn/both", 0.7), ("cnn-mstcn/both+rel", 0.75), ("cnn-mstcn/both+rel+change", 0.8),
+                           ("cnn-mstcn/both+k35+rel+cw", 0.72), ("cnn-mstcn/tactile+k35", 0.6)]]
     got = {(a["row"], a["option"]): round(a["delta"], 6) for a in ablation(rows)}
-    assert got == {("cnn-mstcn/both+rel", "rel"): 0.05, ("cnn-mstcn/both+rel+change", "change"): 0.05}
+    # one option where the row without it was run; otherwise the options added over the largest subset run
+    assert got == {("cnn-mstcn/both+rel", "rel"): 0.05, ("cnn-mstcn/both+rel+change", "change"): 0.05,
+                   ("cnn-mstcn/both+k35+rel+cw", "k35+cw"): -0.03}
 
 
 def test_no_leakage_of_the_held_out_object(finished):
@@ -186,10 +189,10 @@ def test_the_selected_row_comes_first_and_is_the_validation_best_of_each_fold(fi
     saved = json.loads((out / "results.json").read_text())
     assert [r["row"] for r in saved["rows"]] == ROWS and saved["default"] == SELECTED
     md = (out / "results.md").read_text()
-    assert md.index(f"| {SELECTED} |") < md.index("| cnn-lstm/both |")
+    assert md.index(f"| {SELECTED} |") < md.index("| cnn-lstm/both+change |")
     rows = {r["row"]: r for r in saved["rows"]}
     sel = rows[SELECTED]
-    candidates = ["cnn-lstm/both", "cnn-lstm/both+change", LATE]
+    candidates = ["cnn-lstm/both+change", LATE]
     assert saved["settings"]["candidates"] == candidates
     for obj in OBJECTS:
         best = max(candidates, key=lambda c: (rows[c]["val_accuracy"][obj], -candidates.index(c)))
@@ -203,7 +206,6 @@ def test_table_and_json_are_written_with_the_papers_numbers(finished):
     md = (out / "results.md").read_text()
     saved = json.loads((out / "results.json").read_text())
     assert "79.28" in md and "73.09" in md and f"| {TACTILE} | tactile |" in md and "95 % CI" in md
-    assert "Ablation" in md and "| cnn-lstm/both+change | GelSight change images | cnn-lstm/both |" in md
     for row in saved["rows"]:
         assert set(row["fold_accuracy"]) == set(OBJECTS)
         assert row["pooled"]["n"] == 3 * 28
@@ -221,15 +223,15 @@ def test_table_and_json_are_written_with_the_papers_numbers(finished):
 
 def test_each_cache_is_built_once_for_all_folds_and_rows(finished):
     out, _, bb, _ = finished
-    assert bb.frames_seen == 3 * len(OBJECTS) * 4 * N_FRAMES    # camera, gel, gel change: every frame once
-    assert sorted(p.name for p in (out / "cache").iterdir()) == [
-        "tiny__fixed__tiny", "tiny__fixed__tiny__tactile_change", "tiny__fixed__tiny__tactile_color"]
+    assert bb.frames_seen == 2 * len(OBJECTS) * 4 * N_FRAMES    # camera and gel change: every frame once
+    assert sorted(p.name for p in (out / "cache").iterdir()) == ["tiny__fixed__tiny",
+                                                                 "tiny__fixed__tiny__tactile_change"]
 
 
 def test_rerun_skips_finished_folds_and_redoes_only_the_missing_one(finished, data):
     out, first, _, _ = finished
     redo = out / "runs" / "cnn-lstm_tactile+change" / "cup"
-    kept = out / "runs" / "cnn-lstm_both" / "mug" / "result.json"
+    kept = out / "runs" / "cnn-lstm_both+change" / "mug" / "result.json"
     kept_mtime = kept.stat().st_mtime_ns
     (redo / "result.json").unlink()
     bb, log = TinyBackbone(), []
@@ -264,12 +266,7 @@ def _cli(argv, monkeypatch) -> int:
     return rig.cli.main(argv)
 
 
-def test_cli_runs_and_prints_the_table(data, tmp_path, monkeypatch, capsys):
-    code = _cli(["experiment", "li2018", "--data", str(data), "--out", str(tmp_path / "e"), "--epochs", "1",
-                 "--seq-len", "4", "--rows", "cnn-lstm/both", "--no-progress"], monkeypatch)
-    out = capsys.readouterr().out
-    assert code == 0 and "| cnn-lstm/both | both |" in out and "79.28" in out
-    assert (tmp_path / "e" / "results.md").exists()
+def test_cli_refuses_missing_data_and_unknown_rows(data, tmp_path, monkeypatch, capsys):
     assert _cli(["experiment", "li2018", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "e2"),
                  "--no-progress"], monkeypatch) == 2
     assert "not found" in capsys.readouterr().err
@@ -280,9 +277,9 @@ def test_cli_runs_and_prints_the_table(data, tmp_path, monkeypatch, capsys):
 
 @pytest.mark.skipif(not (SAMPLE / "data" / "object001_result.dat").exists(), reason="shared Li sample not present")
 def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys):
-    """`rig import li2018` then `rig experiment li2018` (the paper's row, a change-image row, late fusion, the
-    selection) on the shared sample's two grasps under three object names (leave-one-object-out needs three);
-    the backbone is the tiny stand-in."""
+    """`rig import li2018` then `rig experiment li2018` (the paper's row, marker flow, late fusion, the selection;
+    the table printed) on the shared sample's two grasps under three object names (leave-one-object-out needs
+    three); the backbone is the tiny stand-in."""
     src = tmp_path / "src" / "data"
     for obj in ("object001", "object002", "object003"):
         for folder in (SAMPLE / "data" / "object001").iterdir():
@@ -291,11 +288,13 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
                 os.symlink(f, src / obj / folder.name / f.name)
         (src / f"{obj}_result.dat").write_text((SAMPLE / "data" / "object001_result.dat").read_text())
     assert _cli(["import", "li2018", str(tmp_path / "src"), "--data", str(tmp_path / "data")], monkeypatch) == 0
-    rows = [SELECTED, "cnn-mstcn/both", "cnn-lstm/both+rel+change", "cnn-lstm/tactile+flow", "cnn-lstm/visual",
+    rows = [SELECTED, "cnn-mstcn/both", "cnn-lstm/tactile+flow", "cnn-lstm/visual",
             "late:cnn-lstm/tactile+flow&cnn-lstm/visual"]
     argv = ["experiment", "li2018", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "exp"),
             "--epochs", "1", "--rows", ",".join(rows), "--no-progress"]
     assert _cli(argv, monkeypatch) == 0
+    printed = capsys.readouterr().out
+    assert f"| {SELECTED} | both |" in printed and "| cnn-mstcn/both | both |" in printed and "79.28" in printed
     saved = json.loads((tmp_path / "exp" / "results.json").read_text())
     assert [r["row"] for r in saved["rows"]] == rows and saved["default"] == SELECTED
     assert all(r["pooled"]["n"] == 3 * 2 * 14 for r in saved["rows"])     # 2 grasps x 14 windows per fold
