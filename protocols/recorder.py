@@ -52,7 +52,9 @@ from protocols.sync_report import trial_report
 
 GRAY_SCALE = 0.5               # evidence works on half-size grey copies (memory: 77 kB per frame)
 TACTILE_KEEP_BEFORE_S = 0.1    # readings this long before start() are kept so the first frame can pair
-MAX_CLOCK_SPREAD_S = 0.25      # host-minus-device lags spread wider: that device clock is not used to pair
+MAX_CLOCK_SPREAD_S = 1.0       # host-minus-device lags spread wider: that device clock is not used to pair (a
+                               # stalled reader's burst spread them 0.28 s on a loaded machine; a drifting or
+                               # jumping device clock moves them by far more over a trial)
 
 
 @dataclass

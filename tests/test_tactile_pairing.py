@@ -62,3 +62,13 @@ def test_a_device_clock_that_cannot_serve_falls_back_to_the_host_stamps():
     drifting = tac_dev + np.linspace(0.0, (MAX_CLOCK_SPREAD_S + 0.05) * 1000.0, tac_dev.size)
     np.testing.assert_array_equal(device_times_on_host_clock(tac_host, drifting), tac_host)
     np.testing.assert_array_equal(device_times_on_host_clock([], []), np.array([]))
+
+
+def test_a_reader_that_stalled_and_decoded_a_burst_still_pairs_on_device_time():
+    t_tac, t_cam, tac_host, cam_host, tac_dev, cam_dev = _streams(seed=3)
+    stalled = tac_host.copy()
+    burst = (t_tac > 2.0) & (t_tac < 2.3)           # the reader got no CPU for 0.3 s, then decoded them at once
+    stalled[burst] = 2.3 + 0.001
+    stalled = np.maximum.accumulate(stalled)
+    idx = _nearest(device_times_on_host_clock(stalled, tac_dev), device_times_on_host_clock(cam_host, cam_dev))
+    np.testing.assert_array_equal(idx, np.abs(t_cam[:, None] - t_tac[None, :]).argmin(axis=1))
