@@ -112,6 +112,7 @@ def _calibrate(devices, cfg, data_dir, object_info, hooks, judge, tolerance, max
     cal_dir.mkdir(parents=True, exist_ok=True)
     start_index = next_attempt_index(cal_dir)
     history: list[dict] = []
+    bracket = [lo, hi]          # the running [stable, slip] bracket, recorded in each attempt's meta
 
     def attempt(width: float) -> bool:
         n = len(history)
@@ -132,7 +133,7 @@ def _calibrate(devices, cfg, data_dir, object_info, hooks, judge, tolerance, max
                 stable = bool(ask({"object": object_info.name, "attempt": n, "width_mm": width, "evidence": ev}))
                 source = "operator"
             return {"label": 1 if stable else 0, "label_source": source,
-                    "calibration": {"attempt": n, "bracket_before": [round(lo, 4), round(hi, 4)],
+                    "calibration": {"attempt": n, "bracket_before": [round(b, 4) for b in bracket],
                                     "judge": judge, "tolerance": tolerance}}
 
         on_phase = (lambda ph: progress(Progress("phase", "calibrate", n, max_attempts, trial=label_txt, phase=ph,
@@ -141,6 +142,8 @@ def _calibrate(devices, cfg, data_dir, object_info, hooks, judge, tolerance, max
                              label_txt, hooks, labeler=labeler, on_phase=on_phase,
                              extra_meta={"critical_width_mm": object_info.critical_width_mm})
         stable = res.meta["label"] == 1
+        if bracket[0] < width < bracket[1]:
+            bracket[0 if stable else 1] = width
         history.append({"attempt": start_index + n, "width_mm": round(width, 4), "label": int(stable),
                         "path": str(res.path)})
         if progress:

@@ -2,6 +2,8 @@
 the object registry it writes."""
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from protocols.calibration import _NeverStable, bisect_critical, calibrate
@@ -59,6 +61,14 @@ def test_calibrate_end_to_end_with_the_evidence_judge(tmp_path):
     assert stored.calibration["bracket"] == res.bracket and stored.calibration["method"] == "bisection/auto"
     assert stored.calibrated_at
     assert seen.count("trial_start") == res.attempts and "phase" in seen
+    # Each attempt records the bracket it bisected: the width tried is its midpoint, and the next attempt's
+    # bracket is this one narrowed by the label.
+    metas = [json.loads((tmp_path / "box" / "calibration" / a / "meta.json").read_text()) for a in attempts]
+    bracket = [40.0, 60.0]
+    for meta in metas:
+        assert meta["calibration"]["bracket_before"] == pytest.approx(bracket, abs=1e-4)
+        assert meta["commanded_width_mm"] == pytest.approx(sum(bracket) / 2, abs=1e-3)
+        bracket[0 if meta["label"] == 1 else 1] = meta["commanded_width_mm"]
 
 
 def test_calibrate_ask_judge_and_bad_input(tmp_path):
