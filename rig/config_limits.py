@@ -139,6 +139,7 @@ LIMITS: dict[str, dict[str, str | tuple[str, ...]]] = {
         "speed": "(0, 10000]",
         "seed": "[0, 9223372036854775807]",
         "tactile": ("can", "xela_server"),
+        "arm": ("inprocess", "protocol"),
     },
 }
 
