@@ -45,21 +45,18 @@ from rig.experiment_rows import (LATE_GAINS, OPTIONS, SELECTED, LateRow, Trained
                                  select_by_validation, trained_rows)
 
 SEQ_LEN = 8        # the paper's window for this data (21 frames per grasp -> 14 windows)
-# The rows, in table order (and training order: the paper's network, then the GelSight change images, the
-# single-modality rows, late fusion, then the variants of step 1); the first is the default configuration.
-# See rig.experiment_rows for the grammar.
+# The rows, in table order (and training order); the first is the default configuration. These are the rows
+# docs/RESULTS.md reports (see there for which were run in what order); rig.experiment_rows has the grammar.
 DEFAULT_ROWS = (
     SELECTED,
-    "cnn-mstcn/both", "cnn-mstcn/both+change",
-    "cnn-mstcn/tactile", "cnn-mstcn/tactile+change", "cnn-mstcn/visual",
-    "late:cnn-mstcn/tactile+change&cnn-mstcn/visual",
-    "cnn-mstcn/both+k35+rel+change", "cnn-mstcn/both+k35+rel+change+cw",
-    "cnn-mstcn/both+k35", "cnn-mstcn/both+rel", "cnn-mstcn/both+k35+rel",
-    "cnn-tcn/both", "cnn-tcn/both+rel", "cnn-lstm/both", "cnn-lstm/both+rel",
-    "cnn-mstcn/tactile+k35+rel+change", "cnn-mstcn/visual+k35+rel",
-    "late:cnn-mstcn/tactile+k35+rel+change&cnn-mstcn/visual+k35+rel",
+    "cnn-mstcn/both", "cnn-mstcn/both+k35+rel", "cnn-tcn/both+rel", "cnn-lstm/both", "cnn-lstm/both+rel",
+    "cnn-lstm/both+rel+cw", "cnn-lstm/both+rel+change", "cnn-mstcn/both+change",
+    "cnn-mstcn/tactile", "cnn-mstcn/tactile+flow", "cnn-mstcn/tactile+k35+rel+flow", "cnn-lstm/tactile+rel",
+    "cnn-mstcn/visual",
+    "late:cnn-mstcn/tactile&cnn-mstcn/visual", "late:cnn-mstcn/tactile+flow&cnn-mstcn/visual",
+    "late:cnn-mstcn/tactile+k35+rel+flow&cnn-mstcn/visual", "late:cnn-lstm/tactile+rel&cnn-mstcn/visual",
 )
-PAPER_NETWORK = "cnn-mstcn/both"
+PAPER_NETWORK = "cnn-mstcn/both"      # kernels 5,5, absolute inputs, raw GelSight frames: marked in the table
 # The paper's generalization section, on Li et al.'s data (percent).
 PAPER_ROWS = [
     {"name": "CNN-MSTCN (paper, Li's data)", "accuracy": 79.28, "precision": 77.54, "recall": 82.86, "f1": 80.11},
@@ -376,6 +373,10 @@ def ablation(rows: list[dict]) -> list[dict]:
     return out
 
 
+def _label(row: str) -> str:
+    return f"{row} (the paper's network)" if row == PAPER_NETWORK else row
+
+
 def _pct(v: float) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.2f}"
 
@@ -390,7 +391,7 @@ def format_report(report: dict) -> str:
              "|---|---|---:|---:|---:|---:|---|"]
     for r in report["rows"]:
         p, ci = r["pooled"], r["fold_interval"]
-        lines.append(f"| {r['row']} | {r['modality']} | {_pct(p['accuracy'])} | {_pct(p['precision'])} | "
+        lines.append(f"| {_label(r['row'])} | {r['modality']} | {_pct(p['accuracy'])} | {_pct(p['precision'])} | "
                      f"{_pct(p['recall'])} | {_pct(p['f1'])} | {_pct(ci['mean'])} "
                      f"[{_pct(ci['low'])}, {_pct(ci['high'])}] |")
     if report.get("always_stable"):
@@ -405,7 +406,7 @@ def format_report(report: dict) -> str:
               "| row | " + " | ".join(objects) + " |", "|---|" + "---:|" * len(objects)]
     for r in report["rows"]:
         cells = [_pct(r["fold_accuracy"].get(o)) for o in objects]
-        lines.append(f"| {r['row']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {_label(r['row'])} | " + " | ".join(cells) + " |")
     for r in report["rows"]:
         if "chosen" in r:
             lines += ["", f"Row \"{r['row']}\": the row chosen per fold on the validation object, among "

@@ -294,7 +294,7 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
             "--epochs", "1", "--rows", ",".join(rows), "--no-progress"]
     assert _cli(argv, monkeypatch) == 0
     printed = capsys.readouterr().out
-    assert f"| {SELECTED} | both |" in printed and "| cnn-mstcn/both | both |" in printed and "79.28" in printed
+    assert f"| {SELECTED} | both |" in printed and "| cnn-mstcn/both (the paper's network) | both |" in printed and "79.28" in printed
     saved = json.loads((tmp_path / "exp" / "results.json").read_text())
     assert [r["row"] for r in saved["rows"]] == rows and saved["default"] == SELECTED
     assert all(r["pooled"]["n"] == 3 * 2 * 14 for r in saved["rows"])     # 2 grasps x 14 windows per fold
