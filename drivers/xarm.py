@@ -487,7 +487,7 @@ class XArmDriver:
         with self._lock:
             if self._api is not None and self._api.connected:
                 return
-            t0 = self.clock.now()
+            t0 = time.monotonic()       # a network bound: wall time at any simulation speed (see _bounded)
             if self._owns_sdk:
                 why = probe_controller(self.ip, self.connect_timeout_s)
                 if why:
@@ -497,7 +497,7 @@ class XArmDriver:
                 self._api = self._build_api()
             api = self._api
             old_timeout = socket.getdefaulttimeout()
-            remaining = self.connect_timeout_s - (self.clock.now() - t0)
+            remaining = self.connect_timeout_s - (time.monotonic() - t0)
             try:
                 with _quiet_stdout(), self._bounded(max(remaining, 0.05), fresh=True):
                     try:
