@@ -102,6 +102,27 @@ class ReplayBus(can.BusABC):
             super().shutdown()
 
 
+def listen(bus: can.BusABC, seconds: float, clock=None, wall_limit_s: float | None = None):
+    """Yield what `bus` receives during `seconds` of bus time counted from its first frame; a silent bus ends
+    after `seconds` of `clock` time (the rig clock, host time by default), and the whole wait is bounded by
+    `wall_limit_s` of wall time (default 2 * seconds + 2), so a stalled bus or clock cannot hold the caller."""
+    clock = clock or HOST_CLOCK
+    t_end = clock.now() + seconds
+    wall_end = time.monotonic() + (wall_limit_s if wall_limit_s is not None else 2.0 * seconds + 2.0)
+    first_ts = None
+    while time.monotonic() < wall_end:
+        msg = bus.recv(timeout=0.05)
+        if msg is None:
+            if clock.now() >= t_end:
+                return
+            continue
+        if first_ts is None:
+            first_ts = msg.timestamp
+        if msg.timestamp - first_ts >= seconds:
+            return
+        yield msg
+
+
 @dataclass
 class CaptureSummary:
     path: Path
@@ -120,22 +141,12 @@ def record_bus(bus: can.BusABC, out: str | os.PathLike, seconds: float, clock=No
         raise TactileError(f"cannot write {out}: the folder {out.parent} does not exist")
     tmp = out.with_name(f".{out.stem}.partial{out.suffix}")
     summary = CaptureSummary(path=out)
-    clock = clock or HOST_CLOCK
-    t_end = clock.now() + seconds
-    wall_end = time.monotonic() + (wall_limit_s if wall_limit_s is not None else 2.0 * seconds + 2.0)
     first = last = None
     writer = can.Logger(str(tmp))
     try:
-        while time.monotonic() < wall_end:
-            msg = bus.recv(timeout=0.05)
-            if msg is None:
-                if clock.now() >= t_end:
-                    break
-                continue
+        for msg in listen(bus, seconds, clock, wall_limit_s):
             if first is None:
                 first = msg.timestamp
-            if msg.timestamp - first >= seconds:
-                break
             writer.on_message_received(msg)
             last = msg.timestamp
             summary.frames += 1

@@ -16,15 +16,14 @@ under both schemes. Without a press it says plainly that both fit and how to tel
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Iterable
 
 import can
 import numpy as np
 
-from drivers.clock import HOST_CLOCK
 from drivers.types import Clock
+from drivers.xela_capture import listen
 from drivers.xela_layout import COLS, N_TAXELS, START_DATA, START_STOP_BASE, STOP_DATA, scheme_id
 
 PRESS_COUNTS = 1000.0         # a press raises Z by thousands of counts; noise is ~2, drift ~1000 over minutes
@@ -213,22 +212,9 @@ def probe_bus(bus: can.BusABC, seconds: float = 3.0, clock: Clock | None = None,
               wall_limit_s: float | None = None, pressed: tuple[int, int] | None = None) -> ProbeReport:
     """Listen for `seconds` (bus time, bounded by the rig clock and by `wall_limit_s` of wall time) and report
     every standard ID with its rate, DLCs and both byte-order decodes, plus guesses of the layout."""
-    clock = clock or HOST_CLOCK
     acc = _Accumulator(ProbeReport(seconds=seconds, channel=str(getattr(bus, "channel_info", "") or "bus"),
                                    pressed=pressed))
-    t_end = clock.now() + seconds
-    wall_end = time.monotonic() + (wall_limit_s if wall_limit_s is not None else 2.0 * seconds + 2.0)
-    first_ts = None
-    while time.monotonic() < wall_end:
-        msg = bus.recv(timeout=0.05)
-        if msg is None:
-            if clock.now() >= t_end:
-                break
-            continue
-        if first_ts is None:
-            first_ts = msg.timestamp
-        if msg.timestamp - first_ts >= seconds:
-            break
+    for msg in listen(bus, seconds, clock, wall_limit_s):
         acc.add(msg)
     return acc.finish()
 

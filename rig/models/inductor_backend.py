@@ -9,7 +9,7 @@ from typing import Callable
 
 import torch
 
-from rig.models.onnx_backend import MAX_ABS_DIFF
+from rig.models.onnx_backend import agrees_with_eager
 
 
 def inductor_runner(backbone: torch.nn.Module, example: torch.Tensor) -> Callable | None:
@@ -26,12 +26,7 @@ def inductor_runner(backbone: torch.nn.Module, example: torch.Tensor) -> Callabl
         warnings.warn(f"torch.compile of the backbone failed ({type(err).__name__}: {first}); not using it",
                       RuntimeWarning, stacklevel=2)
         return None
-    with torch.no_grad():
-        ref = backbone(example).float()
-    diff = float((got - ref).abs().max())
-    if not diff <= MAX_ABS_DIFF:
-        warnings.warn(f"inductor features differ from PyTorch by {diff:.2e}; not using it", RuntimeWarning,
-                      stacklevel=2)
+    if not agrees_with_eager("inductor", got, backbone, example):
         return None
 
     def run(x: torch.Tensor) -> torch.Tensor:

@@ -63,11 +63,17 @@ def onnx_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: int |
         out = sess.run(None, {"x": np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)})[0]
         return torch.from_numpy(out)
 
+    return run if agrees_with_eager("ONNX Runtime", run(example), backbone, example) else None
+
+
+def agrees_with_eager(engine: str, got: torch.Tensor, backbone: torch.nn.Module, example: torch.Tensor) -> bool:
+    """Whether an engine's features `got` for `example` are within MAX_ABS_DIFF of eager fp32 PyTorch; warns
+    with the difference when they are not, so a refused engine says why (every engine is checked this way)."""
     with torch.no_grad():
         ref = backbone(example).float()
-    diff = float((run(example) - ref).abs().max())
+    diff = float((got - ref).abs().max())
     if not diff <= MAX_ABS_DIFF:
-        warnings.warn(f"ONNX Runtime features differ from PyTorch by {diff:.2e}; not using it", RuntimeWarning,
-                      stacklevel=2)
-        return None
-    return run
+        warnings.warn(f"{engine} features differ from PyTorch by {diff:.2e}; not using it", RuntimeWarning,
+                      stacklevel=3)
+        return False
+    return True

@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from rig.models.onnx_backend import MAX_ABS_DIFF, export_onnx
+from rig.models.onnx_backend import agrees_with_eager, export_onnx
 
 HINTS = ("LATENCY", "THROUGHPUT")
 
@@ -73,11 +73,4 @@ def openvino_runner(backbone: torch.nn.Module, example: torch.Tensor, threads: i
         warnings.warn(f"OpenVINO could not run the backbone ({type(err).__name__}: {err}); not using it",
                       RuntimeWarning, stacklevel=2)
         return None
-    with torch.no_grad():
-        ref = backbone(example).float()
-    diff = float((got - ref).abs().max())
-    if not diff <= MAX_ABS_DIFF:
-        warnings.warn(f"OpenVINO features differ from PyTorch by {diff:.2e}; not using it", RuntimeWarning,
-                      stacklevel=2)
-        return None
-    return run
+    return run if agrees_with_eager("OpenVINO", got, backbone, example) else None
