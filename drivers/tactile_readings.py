@@ -21,6 +21,7 @@ from drivers.types import Clock, StreamStats, TactileSample
 
 IDLE_WALL_S = 0.02            # the reader counts as caught up when nothing arrived for this long
 GAP_PERIODS = 1.5             # a device-time gap over this many periods between readings counts as drops
+FINGERS = {0: "left", 1: "right"}     # sensor index -> the finger it sits on, as `rig devices` names them
 
 
 class TactileReadings:

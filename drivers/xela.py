@@ -28,7 +28,7 @@ import can
 import numpy as np
 
 from drivers.errors import TactileError
-from drivers.tactile_readings import TactileReadings
+from drivers.tactile_readings import FINGERS, TactileReadings
 from drivers.types import Clock, DeviceInfo
 from drivers.xela_capture import ReplayBus
 from drivers.xela_layout import MIN_DLC, N_TAXELS, XelaLayout
@@ -278,7 +278,7 @@ class XelaSensors(TactileReadings):
         out = []
         for s, ctrl in enumerate(self.layout.controller_ids):
             rate = self.measured_rate_hz(s)
-            finger = {0: "left", 1: "right"}.get(s, f"sensor {s}")
+            finger = FINGERS.get(s, f"sensor {s}")
             out.append(DeviceInfo(
                 kind="tactile", model=f"XELA uSkin 4x4 ({self.layout.id_scheme})",
                 address=f"{self.interface}:{self.channel}",

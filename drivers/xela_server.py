@@ -34,14 +34,13 @@ from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 from websockets.sync.client import connect
 
 from drivers.errors import TactileError
-from drivers.tactile_readings import TactileReadings
+from drivers.tactile_readings import FINGERS, TactileReadings
 from drivers.types import Clock, DeviceInfo
+from drivers.xela_layout import N_TAXELS
 
-N_TAXELS = 16
 BACKOFF_S = (0.1, 2.0)          # first retry delay, cap (doubling in between)
 _RECV_S = 0.05                  # the reader's longest wait, so stop() and the stall check stay prompt
 _JOIN_S = 2.0
-FINGERS = {0: "left", 1: "right"}
 
 
 class XelaServerSensors(TactileReadings):
