@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 DATA    ?= demo-data
 PYTEST_ARGS ?=
 
-.PHONY: all venv demo test bench clean libusb
+.PHONY: all venv demo test test-extended bench clean libusb
 
 all: test
 
@@ -36,6 +36,10 @@ demo: venv
 
 test: venv
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+# The acceptance repeats that make test leaves out for time (pytest marker "extended").
+test-extended: venv
+	$(BIN)/python -m pytest -q -m extended $(PYTEST_ARGS)
 
 bench: venv
 	$(BIN)/rig bench all

@@ -29,7 +29,11 @@ def calibrated(data, catalog, name):
     return tomllib.loads((data / "objects.toml").read_text())[name]
 
 
-@pytest.mark.parametrize("name", ["light_box", "heavy_jar", "slippery_ball", "soft_toy"])
+# Two of the four unseen objects in make test (light and slippery, the two ends of the friction budget); the
+# heavy and the soft one run in make test-extended (about 30 s each).
+@pytest.mark.parametrize("name", ["light_box", "slippery_ball",
+                                  pytest.param("heavy_jar", marks=pytest.mark.extended),
+                                  pytest.param("soft_toy", marks=pytest.mark.extended)])
 def test_calibration_finds_the_analytic_critical_opening(tmp_path, acceptance_catalog, name):
     entry = calibrated(tmp_path, acceptance_catalog, name)
     analytic = load_catalog(acceptance_catalog)[name].critical_opening_mm()
@@ -98,6 +102,7 @@ def test_collect_writes_labelled_synchronised_trials(tmp_path):
     assert session["status"] == "complete"
 
 
+@pytest.mark.extended          # make test covers kill -9 and resume in tests/test_faults.py (three moments)
 def test_killed_collection_resumes_without_touching_completed_trials(tmp_path):
     name = "tea_box"
     spec = load_catalog()[name]
