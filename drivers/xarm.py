@@ -445,10 +445,13 @@ class XArmDriver:
 
     def _sdk(self, what: str, fn: Callable, *args, **kwargs) -> Any:
         """One SDK call, abandoned with ArmCommTimeout at min(now + command_timeout_s, the block's deadline)."""
-        deadline = time.monotonic() + self.command_timeout_s
         outer = getattr(self._budget, "deadline", None)
-        if outer is not None:
-            deadline = min(deadline, outer)
+        if what == "connect" and outer is not None:
+            deadline = outer            # the SDK's connect is several exchanges: bounded by connect_timeout_s
+        else:
+            deadline = time.monotonic() + self.command_timeout_s
+            if outer is not None:
+                deadline = min(deadline, outer)
         if not self._owns_sdk and what != "connect":
             # The in-process simulator (mock.sim_xarm) answers at once and never blocks: called directly (a
             # hand-off to a worker costs two thread switches, and the simulated physics holds the GIL).
@@ -487,6 +490,10 @@ class XArmDriver:
         with self._lock:
             if self._api is not None and self._api.connected:
                 return
+            if self._owns_sdk:
+                # The SDK's import is local work, not a wait on the arm: done before the budget starts (beside a
+                # busy simulator it took seconds, and the connect then failed with a healthy controller).
+                load_sdk()
             t0 = time.monotonic()       # a network bound: wall time at any simulation speed (see _bounded)
             if self._owns_sdk:
                 why = probe_controller(self.ip, self.connect_timeout_s)

@@ -141,6 +141,13 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
     geometry = Geometry(object_xy=(grasp[0], grasp[1]),
                         tcp_z_at_table=grasp[2] - Geometry.pad_bottom_clearance_mm,
                         home_pose=(grasp[0], grasp[1], grasp[2] + p["approach_height_mm"], *grasp[3:]))
+    if s.get("arm") == "protocol":
+        # Import the xArm SDK and the simulated controller before the simulator starts: imported beside the
+        # running physics (which holds the interpreter lock most of the time) they took seconds to tens of
+        # seconds on a 2-core machine.
+        from drivers.xarm import load_sdk
+        import mock.xarm_controller  # noqa: F401
+        load_sdk()
     stack = ExitStack()
     try:
         cam_kwargs = _camera_kwargs(cfg)

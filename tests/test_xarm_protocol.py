@@ -259,6 +259,12 @@ def test_the_controller_serves_loopback_only():
 
 # ------------------------------------------------------------------------------- the application through it
 
+# The application tests run the simulated rig at twice real time, not "max": at unlimited speed the physics
+# holds the interpreter lock that the in-process controller needs to answer, and the SDK's exchanges then
+# outlast command_timeout_s on a quiet 2-core machine (a real controller has a CPU of its own).
+PROTOCOL_SIM_SPEED = "2"
+
+
 def _protocol_config(tmp_path):
     cfg = tmp_path / "rig.toml"
     cfg.write_text('[sim]\narm = "protocol"\n')
@@ -266,7 +272,7 @@ def _protocol_config(tmp_path):
 
 
 def test_rig_devices_mock_through_the_protocol_path_shows_the_real_serial(tmp_path, capsys):
-    assert main(["devices", "--mock", "--config", str(_protocol_config(tmp_path)), "--sim-speed", "max",
+    assert main(["devices", "--mock", "--config", str(_protocol_config(tmp_path)), "--sim-speed", PROTOCOL_SIM_SPEED,
                  "--seconds", "1"]) in (0, 1)             # the rates verdict is test_devices_cli's business
     arm_line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith("arm"))
     assert f"serial {XArmController.SERIAL}" in arm_line and "at 127.0.2." in arm_line
@@ -283,7 +289,7 @@ def test_rig_collect_mock_runs_end_to_end_through_the_protocol_controller(tmp_pa
         f'[{name}]\ncategory = "{spec.category}"\nwidth_mm = {spec.width_mm}\nmass_g = {spec.mass_g}\n'
         f'critical_width_mm = {critical}\nnotes = ""\n[{name}.calibration]\nmethod = "test"\n'
         f'bracket = [{critical - 0.1}, {critical + 0.1}]\nattempts = 1\ntolerance = 0.5\nconverged = true\n')
-    code = main(["collect", "--mock", "--config", str(_protocol_config(tmp_path)), "--sim-speed", "max",
+    code = main(["collect", "--mock", "--config", str(_protocol_config(tmp_path)), "--sim-speed", PROTOCOL_SIM_SPEED,
                  "--quiet", "--object", name, "--data", str(data), "--trials", "2"])
     assert code == 0, capsys.readouterr().err
     trials = [t for t in list_trials(data) if not t.flagged]
