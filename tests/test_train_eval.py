@@ -109,7 +109,9 @@ def test_backbone_resolution():
 def test_bench_epoch_times_with_and_without_cache(ds):
     r = bench_epoch_times(ds.root, backbone=TinyBackbone(), uncached_windows=8, **TINY)
     assert r["windows"] == len(ds.windows("train"))
-    assert r["epoch_cached_s"] > 0 and r["epoch_uncached_s"] > r["epoch_cached_s"]
+    # Which is faster is the benchmark's figure (make bench), not a test's: with a tiny backbone the two
+    # differ by milliseconds and the order flipped on a busy machine.
+    assert r["epoch_cached_s"] > 0 and r["epoch_uncached_s"] > 0
 
 
 def test_cli_end_to_end_640x480_and_compare(tmp_path, capsys, monkeypatch):
