@@ -252,8 +252,8 @@ def test_slow_replies_within_the_bound_work_and_slower_ones_fail_in_time(bench):
 
 def test_the_controller_serves_loopback_only():
     clock = SimClock(speed=1.0)
-    with pytest.raises(ValueError, match="loopback"):
-        XArmController(World(CATALOG["can"], clock), clock, "192.168.1.208")
+    with pytest.raises(ValueError, match="loopback"):       # the wildcard: every interface, not loopback
+        XArmController(World(CATALOG["can"], clock), clock, "0.0.0.0")
     assert COMMAND_PORT == 502
 
 
