@@ -95,8 +95,8 @@ class SimClock:
         """Run `callback(t)` every `period_s` of simulated time, first at now + phase_s."""
         if period_s <= 0:
             raise ValueError("period must be > 0")
-        task = _Task(self._now + phase_s, next(self._order), period_s, callback, name)
-        with self._cond:
+        with self._cond:        # read now and push under one lock: the loop must not pass the start meanwhile
+            task = _Task(self._now + phase_s, next(self._order), period_s, callback, name)
             heapq.heappush(self._heap, task)
             self._cond.notify_all()
         return task

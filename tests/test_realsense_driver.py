@@ -113,7 +113,12 @@ def test_slow_frames_with_contiguous_numbers_are_not_drops(rig):
     camera.start()
     _read(camera, 3)
     device.slow_frames(3)                                 # 10 Hz, consecutive frame numbers: nothing was lost
-    frames = _read(camera, 15)                            # frames rendered before the change may be buffered
+    frames = [camera.read(1.0)]
+    slow = 0
+    while slow < 5 and len(frames) < 200:                 # frames rendered before the change may be buffered
+        frames.append(camera.read(1.0))
+        slow += frames[-1].t_device_ms - frames[-2].t_device_ms > 90.0
+    assert slow == 5
     assert all(b.seq - a.seq == 1 for a, b in zip(frames, frames[1:]))
     extra = camera.describe().extra
     assert extra["frame_counter_metadata"] is True
