@@ -5,7 +5,7 @@ import io
 import math
 import os
 
-from rig.bench_monitor import SECTION_END, SECTION_START, run_bench
+from rig.bench.monitor import SECTION_END, SECTION_START, run_bench
 
 
 def test_bench_monitor_measures_both_modes_and_rewrites_only_its_own_section(tmp_path):

@@ -5,10 +5,10 @@ import pytest
 import torch
 
 from rig.cli import main as rig_main
-from rig.compute_device import DEFAULT_DEVICE, pick_device
+from rig.learning.compute_device import DEFAULT_DEVICE, pick_device
 from rig.errors import UserError
 from rig.monitor.engine import MonitorError, MonitorWorker, StreamingMonitor
-from rig.train import TrainConfig
+from rig.learning.train import TrainConfig
 
 
 @pytest.fixture

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from protocols.trial_files import read_trial
-from rig import tactile_encoding
-from rig.datasets import build_dataset, load_dataset, split_objects, trial_windows
+from rig.learning import tactile_encoding
+from rig.learning.datasets import build_dataset, load_dataset, split_objects, trial_windows
 from rig.errors import UserError
 from tests.conftest_learning import make_data, make_trial, run_cli
 
@@ -151,7 +151,7 @@ def test_lead_in_windows_reach_back_before_the_lift(data, tmp_path):
     assert row["valid_frames"] == [3, 23] and row["frames"] == [0, 23]
     assert lead.manifest["lead_in"] == 12 and plain.manifest["lead_in"] == 0
     assert "frames" not in plain.trials()[0]
-    from rig.features import window_needs
+    from rig.learning.features import window_needs
     assert window_needs(lead)["cube_a/trial_000"] == list(range(0, 24))
     assert window_needs(plain)["cube_a/trial_000"] == list(range(3, 24))
     with pytest.raises(UserError, match="--lead-in"):

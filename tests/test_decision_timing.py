@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from rig.datasets import build_dataset
-from rig.decision_timing import decision_timing, first_decision
+from rig.learning.datasets import build_dataset
+from rig.learning.decision_timing import decision_timing, first_decision
 from tests.conftest_learning import make_trial
 
 

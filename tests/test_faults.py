@@ -24,7 +24,7 @@ from mock.catalog import load_catalog
 from protocols.hooks import ProtocolError
 from protocols.recorder import Recorder
 from protocols.trial_files import PARTIAL_SUFFIX, TrialWriter
-from rig.bench_faults import collect_command, completed, kill_resume, orphans
+from rig.bench.faults import collect_command, completed, kill_resume, orphans
 from rig.cli import main
 from tests.fakes import fast_config, make_rig
 

@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from protocols.trial_files import read_trial
-from rig.datasets import build_dataset
-from rig.features import FeatureCache, window_needs
+from rig.learning.datasets import build_dataset
+from rig.learning.features import FeatureCache, window_needs
 from tests.conftest_learning import TinyBackbone, make_data, tiny_preprocess
 
 

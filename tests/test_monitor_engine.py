@@ -15,7 +15,7 @@ from rig.models.backbones import build_backbone, imagenet_preprocess
 from rig.models.checkpoint import save_checkpoint
 from rig.monitor.engine import (DropOldestQueue, MonitorError, MonitorParts, MonitorWorker, StreamingMonitor,
                                 TactileInput, load_run, records_csv)
-from rig.tactile_encoding import encode_array
+from rig.learning.tactile_encoding import encode_array
 
 
 class TinyBackbone(nn.Module):

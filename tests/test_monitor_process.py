@@ -91,7 +91,7 @@ def test_a_parts_factory_is_built_in_the_child():
     """MonitorParts do not pickle (weight-normed layers); a factory builds the same parts in the child."""
     import functools
 
-    from rig.bench_monitor import _random_parts
+    from rig.bench.monitor import _random_parts
     images, raw, base = _frames(14, seed=2)
     factory = functools.partial(_random_parts, "resnet18", seq_len=13, image_size="128x96")
     local = StreamingMonitor(factory(), mode="fp32", threads=1)
@@ -108,7 +108,7 @@ def test_a_parts_factory_is_built_in_the_child():
 
 
 def test_a_source_that_cannot_reach_the_child_is_a_clear_error():
-    from rig.bench_monitor import _random_parts
+    from rig.bench.monitor import _random_parts
     parts = _random_parts("resnet18", seq_len=2)             # weight-normed layers: refuses to pickle
     with pytest.raises(MonitorError, match="cannot start the monitor process"):
         MonitorProcess(parts)

@@ -16,11 +16,11 @@ import torch
 
 import rig.cli
 from protocols.trial_files import read_trial
-from rig.datasets import build_dataset, load_dataset
+from rig.learning.datasets import build_dataset, load_dataset
 from rig.errors import UserError
-from rig.evaluate import evaluate_run
-from rig.features import FeatureCache
-from rig.train import TrainConfig, WindowBank, train
+from rig.learning.evaluate import evaluate_run
+from rig.learning.features import FeatureCache
+from rig.learning.train import TrainConfig, WindowBank, train
 from tests.conftest_learning import TinyBackbone, tiny_preprocess
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "li2018-sample"

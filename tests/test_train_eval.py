@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from rig.datasets import build_dataset, load_dataset
+from rig.learning.datasets import build_dataset, load_dataset
 from rig.errors import UserError
-from rig.evaluate import compare_runs, compute_metrics, evaluate_run, format_table
-from rig.train import TrainConfig, bench_epoch_times, read_curve, resolve_backbone, train
+from rig.learning.evaluate import compare_runs, compute_metrics, evaluate_run, format_table
+from rig.learning.train import TrainConfig, bench_epoch_times, read_curve, resolve_backbone, train
 from tests.conftest_learning import TinyBackbone, make_data, run_cli, tiny_preprocess
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -201,8 +201,8 @@ def test_lead_in_dataset_trains_and_times_decisions_over_every_lift_window(tmp_p
     assert all(e["first_window_end"] == 0 for e in t["trials"])  # every trial scored from its first lift frame
     assert m["n"] == len(ds.windows("test"))                    # the metrics stay on the dataset's windows
     # one load serves both window sets: the selected bank is what a bank built over every lift window holds
-    from rig.evaluate import every_lift_window
-    from rig.train import WindowBank
+    from rig.learning.evaluate import every_lift_window
+    from rig.learning.train import WindowBank
     bank = WindowBank(ds, "test", None, True)
     every = every_lift_window(ds)
     sel, built = bank.select(every.windows("test")), WindowBank(every, "test", None, True)

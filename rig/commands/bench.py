@@ -5,10 +5,10 @@ from __future__ import annotations
 import importlib
 
 BENCH_MODULES = [
-    "rig.bench_monitor",
-    "rig.bench_acquisition",
-    "rig.bench_faults",
-    "rig.bench_export",
+    "rig.bench.monitor",
+    "rig.bench.acquisition",
+    "rig.bench.faults",
+    "rig.bench.export",
 ]
 
 

@@ -12,7 +12,7 @@ from rig.app_hooks import rig_hooks
 from rig.commands.acquire_common import ProgressBar, arm_stopped_after, check_data_dir, resolve_object
 from rig.commands.common import add_rig_args, load_cfg_from_args, sim_speed_from_args
 from rig.commands.view_args import add_view_args, open_view
-from rig.compute_device import add_device_arg
+from rig.learning.compute_device import add_device_arg
 from rig.errors import UserError
 
 

@@ -34,7 +34,7 @@ def register(sub) -> None:
 
 
 def _build(args: argparse.Namespace) -> int:
-    from rig.datasets import build_dataset
+    from rig.learning.datasets import build_dataset
     ds = build_dataset(args.data, args.out, seq_len=args.seq_len, label=args.label,
                        drop_flagged=args.drop_flagged, test_objects=args.test_objects,
                        val_objects=args.val_objects, test_frac=args.test_frac, val_frac=args.val_frac,
@@ -51,7 +51,7 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from rig.datasets import load_dataset
+    from rig.learning.datasets import load_dataset
     ds = load_dataset(args.dataset)
     m, s = ds.manifest, ds.summary()
     print(f"dataset {ds.root}: data {m['data']}, seq_len {m['seq_len']}, lead-in {m.get('lead_in', 0)}, "

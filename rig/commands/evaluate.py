@@ -19,7 +19,7 @@ def register(sub) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from rig.evaluate import compare_runs, evaluate_run, format_metrics, format_table
+    from rig.learning.evaluate import compare_runs, evaluate_run, format_metrics, format_table
     if args.compare:
         if args.run:
             raise UserError("pass either --run (with --dataset) or --compare RUN ..., not both")

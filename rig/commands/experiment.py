@@ -37,7 +37,7 @@ def register(sub) -> None:
 
 
 def _li2018(args: argparse.Namespace) -> int:
-    from rig.experiment import DEFAULT_ROWS, ExperimentConfig, format_report, run_experiment
+    from rig.learning.experiment import DEFAULT_ROWS, ExperimentConfig, format_report, run_experiment
     if args.epochs < 1 or args.batch_size < 1 or args.seq_len < 1 or not args.lr > 0:
         raise UserError("--epochs, --batch-size and --seq-len must be at least 1 and --lr above 0")
     rows = [c.strip() for c in args.rows.split(",") if c.strip()] if args.rows else list(DEFAULT_ROWS)

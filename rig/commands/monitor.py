@@ -5,7 +5,7 @@ import argparse
 
 from rig.commands.common import add_rig_args, load_cfg_from_args, resolve_object_spec, sim_speed_from_args
 from rig.commands.view_args import add_view_args, open_view
-from rig.compute_device import add_device_arg
+from rig.learning.compute_device import add_device_arg
 from rig.errors import UserError
 
 

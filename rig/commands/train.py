@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from rig.compute_device import add_device_arg
+from rig.learning.compute_device import add_device_arg
 from rig.errors import UserError
 
 
@@ -18,7 +18,7 @@ def parse_kernels(text: str) -> list[int]:
 
 
 def register(sub) -> None:
-    # Defaults live in rig.train.TrainConfig (None here = take them); importing it would pull torch into
+    # Defaults live in rig.learning.train.TrainConfig (None here = take them); importing it would pull torch into
     # every `rig` start.
     p = sub.add_parser("train", help="train cnn-mstcn / cnn-tcn / cnn-lstm on a dataset (cached features)")
     p.add_argument("--dataset", required=True, help="dataset folder from `rig dataset build`")
@@ -33,8 +33,8 @@ def register(sub) -> None:
     p.add_argument("--image-size", default="224x224", metavar="WxH",
                    help="the backbone's input in pixels (default 224x224, the paper's; 128x96 keeps the "
                         "camera's 4:3 at a quarter of the pixels: ResNet18 at 30 Hz on a 2-core CPU)")
-    p.add_argument("--epochs", type=int, default=None, help="epochs (default: rig.train.DEFAULT_EPOCHS)")
-    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: rig.train.DEFAULT_LR)")
+    p.add_argument("--epochs", type=int, default=None, help="epochs (default: rig.learning.train.DEFAULT_EPOCHS)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: rig.learning.train.DEFAULT_LR)")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--kernels", type=parse_kernels, default=[3, 5],
@@ -52,8 +52,8 @@ def register(sub) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from rig.compute_device import pick_device
-    from rig.train import TrainConfig, train
+    from rig.learning.compute_device import pick_device
+    from rig.learning.train import TrainConfig, train
     if args.batch_size < 1 or (args.epochs is not None and args.epochs < 1):
         raise UserError("--batch-size and --epochs must be at least 1")
     pick_device(args.device)                 # a GPU asked for and not there: said before anything is read

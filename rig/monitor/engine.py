@@ -24,7 +24,7 @@ jit-frozen, which "fastest" also measures):
   frames and keeps the fastest (torch.compile/inductor is measured by `rig bench monitor` but is no candidate:
   its compile takes tens of seconds at every start);
   `StreamingMonitor.speed_table` holds the measurements and `backend` names the choice.
-`threads` sets torch.set_num_threads (process-wide) when given. `device` (rig.compute_device: cpu, the default,
+`threads` sets torch.set_num_threads (process-wide) when given. `device` (rig.learning.compute_device: cpu, the default,
 cuda or auto) is where the backbone and the heads compute; on a GPU the backbone runs eagerly in fp32 (TF32 off),
 since ONNX Runtime and OpenVINO are CPU engines here, and every mode keeps that one runner.
 
@@ -47,8 +47,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from rig.compute_device import DEFAULT_DEVICE, pick_device
-from rig.datasets import SLIP_CLASS
+from rig.learning.compute_device import DEFAULT_DEVICE, pick_device
+from rig.learning.datasets import SLIP_CLASS
 from rig.errors import UserError
 
 MODES = ("fp32", "bf16", "fastest")
@@ -69,7 +69,7 @@ class MonitorError(UserError):
 class TactileInput:
     """Raw XELA counts of one frame (S_all, 4, 4, 3) uint16 -> the model's (S, 3, 4, 4) float32 input.
 
-    Uses rig.tactile_encoding (baseline-subtracted, fixed scale). The baseline is per trial: pass the one the
+    Uses rig.learning.tactile_encoding (baseline-subtracted, fixed scale). The baseline is per trial: pass the one the
     tactile driver recorded before contact (`set_baseline`); without one, the first reading seen after a reset
     is taken as baseline (as the dataset does for trials without a recorded baseline).
     """
@@ -82,7 +82,7 @@ class TactileInput:
         self._baseline = None if baseline is None else np.asarray(baseline, dtype=np.float64)
 
     def __call__(self, raw: np.ndarray) -> np.ndarray:
-        from rig.tactile_encoding import encode_array
+        from rig.learning.tactile_encoding import encode_array
         raw = np.asarray(raw)
         if self._baseline is None:
             self._baseline = raw.astype(np.float64)
@@ -159,7 +159,7 @@ def load_run(run_dir: str | Path, backbone_weights: str | None = None) -> Monito
     backbone = preprocess = None
     pretrained = None
     if spec.get("modality") in ("visual", "both"):
-        from rig.features import run_preprocess
+        from rig.learning.features import run_preprocess
         from rig.models.backbones import build_backbone
         try:
             preprocess, _ = run_preprocess(merged.get("backbone"))

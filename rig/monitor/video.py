@@ -19,7 +19,7 @@ import numpy as np
 from rig.monitor.engine import MonitorError
 
 FOURCC = {".mp4": "mp4v", ".avi": "MJPG"}
-Z_FULL_SCALE = 8000.0        # counts of Z above baseline drawn as full heat (rig.tactile_encoding's Z scale)
+Z_FULL_SCALE = 8000.0        # counts of Z above baseline drawn as full heat (rig.learning.tactile_encoding's Z scale)
 XY_FULL_SCALE = 2000.0
 
 

@@ -10,8 +10,8 @@ import time
 from pathlib import Path
 
 from protocols.trial_files import list_trials
-from rig.bench_acquisition import machine_line
-from rig.bench_monitor import DOC_PATH, write_section
+from rig.bench.acquisition import machine_line
+from rig.bench.monitor import DOC_PATH, write_section
 
 START, END = "<!-- bench:export -->", "<!-- /bench:export -->"
 PAGE = os.sysconf("SC_PAGE_SIZE")

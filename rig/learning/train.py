@@ -1,9 +1,9 @@
 """Training a SlipNet on a built dataset: cached backbone features, Adam, best checkpoint on validation.
 
 Why it is fast on a CPU: the backbone is frozen, so its per-frame features come from the on-disk cache
-(rig.features, built on first use) and are held in memory as one (frames, D) table per split; a batch of
+(rig.learning.features, built on first use) and are held in memory as one (frames, D) table per split; a batch of
 windows is a single gather from that table. Array tactile input (XELA) is encoded from the raw counts once per
-trial (rig.tactile_encoding); optical tactile frames (GelSight) go through the same frozen backbone into their
+trial (rig.learning.tactile_encoding); optical tactile frames (GelSight) go through the same frozen backbone into their
 own cache (source "tactile_color") and reach the model as (B, T, D) features. An epoch never runs the backbone.
 
 The same code runs alone or under `torchrun --nproc_per_node N` (DistributedDataParallel: gloo on CPU, nccl on
@@ -41,11 +41,11 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from rig.compute_device import DEFAULT_DEVICE, pick_device
-from rig.datasets import Dataset, load_dataset, tactile_handler, trial_frames
+from rig.learning.compute_device import DEFAULT_DEVICE, pick_device
+from rig.learning.datasets import Dataset, load_dataset, tactile_handler, trial_frames
 from rig.errors import UserError
-from rig.gelsight_flow import FEATURE_DIM as FLOW_DIM
-from rig.gelsight_flow import FLOW_PREPROCESS_ID, FLOW_SOURCE, FlowExtractor, flow_preprocess
+from rig.learning.gelsight_flow import FEATURE_DIM as FLOW_DIM
+from rig.learning.gelsight_flow import FLOW_PREPROCESS_ID, FLOW_SOURCE, FlowExtractor, flow_preprocess
 
 DEFAULT_LR = 1e-3
 DEFAULT_EPOCHS = 20
@@ -74,15 +74,15 @@ class TrainConfig:
     kernels: list[int] = field(default_factory=lambda: [3, 5])
     fusion_kernels: list[int] = field(default_factory=lambda: [3, 3])
     relative: bool = True
-    tactile_source: str | None = None    # optical tactile: the rig.features source of its frames (None: the
+    tactile_source: str | None = None    # optical tactile: the rig.learning.features source of its frames (None: the
                                          # raw frames, "tactile_color"; "tactile_change": minus the first frame;
-                                         # "tactile_flow": marker flow, rig.gelsight_flow)
+                                         # "tactile_flow": marker flow, rig.learning.gelsight_flow)
     class_weights: bool = False          # cross-entropy weighted by the inverse class frequency of train
     plot: bool = True                    # RUN/curve.png (matplotlib: ~1-5 s a run, more than a small run's
                                          # training; rig experiment's many runs keep curve.csv only)
     weight_decay: float = 0.0
     resume: bool = False
-    device: str = DEFAULT_DEVICE         # cpu, cuda, auto (rig.compute_device)
+    device: str = DEFAULT_DEVICE         # cpu, cuda, auto (rig.learning.compute_device)
     progress: bool = True
     feature_batch: int = 32
     threads: int = 1                     # CPU threads of the training loop (the small heads gain nothing from
@@ -180,7 +180,7 @@ def prepare_features(ds: Dataset, backbone, ctx: Dist, progress: bool = True, ba
                      preprocess=None, preprocess_id=None, splits=None, source: str = "color"):
     """The dataset's feature cache for `backbone` over the frames of `source` ("color" camera or
     "tactile_color" optical tactile), built (sharded over ranks) where frames are missing."""
-    from rig.features import FeatureCache, window_needs
+    from rig.learning.features import FeatureCache, window_needs
     cache = FeatureCache(ds.cache_root, backbone, ds.data_dir, preprocess=preprocess, preprocess_id=preprocess_id,
                          device=ctx.device, source=source)
     needs = window_needs(ds, splits)
@@ -263,7 +263,7 @@ class WindowBank:
 
 def _sibling_cache(ds: Dataset, cache, source: str, split: str):
     """The cache of `cache`'s backbone over another image source, complete for `split`."""
-    from rig.features import FeatureCache, window_needs
+    from rig.learning.features import FeatureCache, window_needs
     if cache is None:
         raise UserError(f"dataset {ds.root} has {ds.tactile_kind} tactile frames: they need the image backbone's "
                         f"features (pass the run's backbone; tactile-only optical runs need a tactile cache)")
@@ -355,7 +355,7 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
     if uses_visual or tactile_source:
         image_size = _image_size(cfg.image_size)
         if preprocess is None:
-            from rig.features import default_preprocess
+            from rig.learning.features import default_preprocess
             preprocess, preprocess_id = default_preprocess(image_size)
         weights = cfg.backbone_weights
         if backbone is None:
@@ -446,7 +446,7 @@ def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, s
           opt_state) -> dict:
     from tqdm import tqdm
     from rig.models.checkpoint import save_checkpoint
-    from rig.plots import plot_curve
+    from rig.learning.plots import plot_curve
 
     net = model
     if ctx.world > 1:
@@ -566,7 +566,7 @@ def bench_epoch_times(dataset: str | Path, backbone_name: str | None = None, bac
         name, weights, _ = resolve_backbone(backbone_name, backbone_weights)
         backbone = load_backbone(name, weights)
     if preprocess is None:
-        from rig.features import default_preprocess
+        from rig.learning.features import default_preprocess
         preprocess, preprocess_id = default_preprocess()
     t0 = time.perf_counter()
     cache = prepare_features(ds, backbone, ctx, progress=False, preprocess=preprocess,
@@ -587,7 +587,7 @@ def bench_epoch_times(dataset: str | Path, backbone_name: str | None = None, bac
 
     order = torch.randperm(len(bank))
     prev_threads = torch.get_num_threads()
-    torch.set_num_threads(1)            # as rig.train does for the heads
+    torch.set_num_threads(1)            # as rig.learning.train does for the heads
     try:
         t0 = time.perf_counter()
         for i in range(0, len(order), batch_size):
@@ -598,7 +598,7 @@ def bench_epoch_times(dataset: str | Path, backbone_name: str | None = None, bac
 
     n = min(uncached_windows, len(bank))
     trials = {}
-    from rig.features import auto_threads
+    from rig.learning.features import auto_threads
     torch.set_num_threads(auto_threads())   # as the cache build does, so both sides run the backbone alike
     t0 = time.perf_counter()
     for i in range(0, n, batch_size):

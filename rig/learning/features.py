@@ -28,15 +28,15 @@ from typing import Callable
 import numpy as np
 import torch
 
-from rig.gelsight_change import tactile_change
-from rig.gelsight_flow import flow_features
+from rig.learning.gelsight_change import tactile_change
+from rig.learning.gelsight_flow import flow_features
 
 CACHE_DIR = "cache"
 # Which frames of a trial go through the backbone: the colour camera, optical tactile frames (a GelSight;
-# Trial.tactile_image), or their change since the grasp's first frame (rig.gelsight_change), each with its own
+# Trial.tactile_image), or their change since the grasp's first frame (rig.learning.gelsight_change), each with its own
 # cache key. A value is a Trial method name or a function (trial, frame) -> RGB image.
 IMAGE_SOURCES = {"color": "image", "tactile_color": "tactile_image", "tactile_change": tactile_change,
-                 "tactile_flow": flow_features}    # marker flow: vectors for rig.gelsight_flow's FlowExtractor
+                 "tactile_flow": flow_features}    # marker flow: vectors for rig.learning.gelsight_flow's FlowExtractor
 
 
 def _safe(text: str) -> str:
@@ -241,7 +241,7 @@ class FeatureCache:
 def window_needs(dataset, splits=None) -> dict[str, list[int]]:
     """trial -> the frames its windows use (the valid range, with any lead-in), for the given splits (all when
     None)."""
-    from rig.datasets import trial_frames
+    from rig.learning.datasets import trial_frames
     needs = {}
     for t in dataset.trials():
         if splits is None or t["split"] in splits:

@@ -8,8 +8,8 @@ cnn-mstcn/both                 the paper's network: branch kernels 5,5, absolute
   +k35                         truly multi-scale branches: kernels 3,5 (cnn-tcn takes the largest: no change)
   +rel                         window-relative inputs: each frame's features beside their change since the
                                window's first frame
-  +change                      GelSight change images (rig.gelsight_change) into the backbone, not raw frames
-  +flow                        GelSight marker flow since the grasp's first frame (rig.gelsight_flow), pooled on
+  +change                      GelSight change images (rig.learning.gelsight_change) into the backbone, not raw frames
+  +flow                        GelSight marker flow since the grasp's first frame (rig.learning.gelsight_flow), pooled on
                                a grid, instead of backbone features of the GelSight frames
   +cw                          class-weighted cross-entropy (inverse class frequency of the train windows)
 ```
@@ -134,7 +134,7 @@ def _log_loss(y: np.ndarray, z: np.ndarray) -> float:
 
 def late_fusion(row: LateRow, tactile: dict, visual: dict) -> dict:
     """One fold of a late-fusion row from the fold results of its tactile and visual rows."""
-    from rig.evaluate import compute_metrics
+    from rig.learning.evaluate import compute_metrics
     for part in (tactile, visual):
         if "log_odds" not in part["val_windows"]:
             raise UserError(f"{part['row']} fold {part['test']}: its result.json predates late fusion; delete "

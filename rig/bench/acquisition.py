@@ -12,7 +12,7 @@ import threading
 import time
 from pathlib import Path
 
-from rig.bench_monitor import DOC_PATH, cpu_model, write_section
+from rig.bench.monitor import DOC_PATH, cpu_model, write_section
 
 ACQ_START, ACQ_END = "<!-- bench:acquisition -->", "<!-- /bench:acquisition -->"
 LEARN_START, LEARN_END = "<!-- bench:learning -->", "<!-- /bench:learning -->"
@@ -97,7 +97,7 @@ def bench_acquisition(object_name: str = "tennis_ball", trials: int = 20, realti
 
 
 def bench_learning(dataset: str | Path, backbone: str = "resnet18", weights: str | None = "random", out=print) -> dict:
-    from rig.train import bench_epoch_times, format_bench
+    from rig.learning.train import bench_epoch_times, format_bench
     result = bench_epoch_times(dataset, backbone_name=backbone, backbone_weights=weights)
     out(format_bench(result))
     return result
@@ -122,7 +122,7 @@ def _acq_handler(args) -> int:
 def _learn_handler(args) -> int:
     r = bench_learning(args.dataset, args.backbone, args.backbone_weights)
     if not args.no_doc:
-        from rig.train import format_bench
+        from rig.learning.train import format_bench
         lines = ["### `rig bench learning`", "",
                  f"Machine: {machine_line()}. Command: `rig bench learning --dataset DATASET "
                  f"--backbone {args.backbone}`.", "", "```", format_bench(r), "```"]
@@ -133,10 +133,10 @@ def _learn_handler(args) -> int:
 def _all_handler(args) -> int:
     """acquisition -> two more small simulated objects -> a dataset split by object -> learning -> exports of 24
     of those trials -> monitor."""
-    from rig.bench_export import export_handler
-    from rig.bench_monitor import run_bench
+    from rig.bench.export import export_handler
+    from rig.bench.monitor import run_bench
     from rig.cli import main as rig_main
-    from rig.datasets import build_dataset
+    from rig.learning.datasets import build_dataset
     scratch = Path(tempfile.mkdtemp(prefix="rig-bench-"))
     _acq_handler(argparse.Namespace(object="tennis_ball", trials=20, scratch=scratch, no_doc=args.no_doc))
     data = scratch / "data"

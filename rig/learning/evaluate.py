@@ -11,8 +11,8 @@ from collections import defaultdict
 from pathlib import Path
 
 
-from rig.datasets import SLIP_CLASS
-from rig.decision_timing import decision_timing, format_timing
+from rig.learning.datasets import SLIP_CLASS
+from rig.learning.decision_timing import decision_timing, format_timing
 from rig.errors import UserError
 
 CLASS_NAMES = ["slip", "stable"]
@@ -83,7 +83,7 @@ def _load_model(run: Path, config: dict):
 def every_lift_window(ds):
     """The dataset with every window of its frame ranges, none left out for not showing the slip yet: what an
     online monitor meets (for the decision timing)."""
-    from rig.datasets import Dataset, trial_frames, trial_windows
+    from rig.learning.datasets import Dataset, trial_frames, trial_windows
     windows = []
     for t in ds.trials():
         lo, hi = trial_frames(t)
@@ -96,10 +96,10 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
                  device: str = "auto", progress: bool = True, write: bool = True) -> dict:
     """Metrics of RUN's best checkpoint on DATASET's split; writes RUN/metrics.json (metrics_<split>.json for
     another split than test) and the confusion matrix PNG."""
-    from rig.datasets import SPLITS, load_dataset
-    from rig.features import run_preprocess
-    from rig.plots import plot_confusion
-    from rig.train import Dist, WindowBank, load_backbone, pick_device, predict, prepare_features
+    from rig.learning.datasets import SPLITS, load_dataset
+    from rig.learning.features import run_preprocess
+    from rig.learning.plots import plot_confusion
+    from rig.learning.train import Dist, WindowBank, load_backbone, pick_device, predict, prepare_features
 
     run = Path(run)
     if split not in SPLITS:

@@ -9,7 +9,7 @@ Per frame, FEATURE_DIM = 4 * GRID**2 float32 values: per cell the mean flow dx a
 magnitude (pixels at FLOW_SIZE), and the mean absolute grey-level change / 10. Causal: the reference frame
 precedes (or is) every frame it is compared with.
 
-The features are cached like a backbone's (rig.features, source "tactile_flow"): FlowExtractor stands in for
+The features are cached like a backbone's (rig.learning.features, source "tactile_flow"): FlowExtractor stands in for
 the backbone (identity over the precomputed vectors, its own cache key), so the training code reads them from
 the cache as it reads any optical tactile features.
 """
@@ -75,6 +75,6 @@ class FlowExtractor(nn.Module):
 
 def flow_cache(cache_root, data_dir):
     """The marker-flow FeatureCache under cache_root for the trials of data_dir."""
-    from rig.features import FeatureCache
+    from rig.learning.features import FeatureCache
     return FeatureCache(cache_root, FlowExtractor(), data_dir, preprocess=flow_preprocess,
                         preprocess_id=FLOW_PREPROCESS_ID, source=FLOW_SOURCE)

@@ -4,7 +4,7 @@ Why this shape: the paper reports CNN-MSTCN on objects it never trained on; with
 every grasp is to hold each object out once (a fold), train on the others and test on it. Model selection
 must not see the test object, so inside each fold one further training object is the validation object
 (rotating: fold k tests object k and validates on object k+1): the best epoch, late fusion's camera weight and
-the configuration of the "selected by validation" row (rig.experiment_rows) are chosen on it alone.
+the configuration of the "selected by validation" row (rig.learning.experiment_rows) are chosen on it alone.
 
 Every fold and every row reads the shared feature caches (OUT/cache/: camera frames, raw GelSight frames and
 GelSight change images through the same frozen backbone, each frame once), so the runs cost only their small
@@ -12,9 +12,9 @@ temporal heads.
 
 ```
 OUT/experiment.json                  settings (a rerun with other settings is refused; rows may be added)
-OUT/cache/<key>/                     the shared feature caches (rig.features)
-OUT/folds/<test object>/             that fold's dataset manifest (rig.datasets, cache_root = OUT)
-OUT/runs/<row>/<test>/               one run (rig.train) + result.json (its validation and test predictions)
+OUT/cache/<key>/                     the shared feature caches (rig.learning.features)
+OUT/folds/<test object>/             that fold's dataset manifest (rig.learning.datasets, cache_root = OUT)
+OUT/runs/<row>/<test>/               one run (rig.learning.train) + result.json (its validation and test predictions)
 OUT/results.md, OUT/results.json     the table (first row: the default, selected by validation), per-object
                                      accuracies, 95 % intervals, the ablation, the per-fold choices
 ```
@@ -40,13 +40,13 @@ import numpy as np
 
 from protocols.trial_files import TrialFormatError, atomic_write_json, list_trials
 from rig.errors import UserError
-from rig.gelsight_flow import FLOW_SOURCE, flow_cache
-from rig.experiment_rows import (LATE_GAINS, OPTIONS, SELECTED, LateRow, TrainedRow, late_fusion, parse_row,
+from rig.learning.gelsight_flow import FLOW_SOURCE, flow_cache
+from rig.learning.experiment_rows import (LATE_GAINS, OPTIONS, SELECTED, LateRow, TrainedRow, late_fusion, parse_row,
                                  select_by_validation, trained_rows)
 
 SEQ_LEN = 8        # the paper's window for this data (21 frames per grasp -> 14 windows)
 # The rows, in table order (and training order); the first is the default configuration. These are the rows
-# docs/RESULTS.md reports (see there for which were run in what order); rig.experiment_rows has the grammar.
+# docs/RESULTS.md reports (see there for which were run in what order); rig.learning.experiment_rows has the grammar.
 DEFAULT_ROWS = (
     SELECTED,
     "cnn-mstcn/both", "cnn-mstcn/both+k35+rel", "cnn-tcn/both+rel", "cnn-lstm/both", "cnn-lstm/both+rel",
@@ -156,7 +156,7 @@ class Experiment:
         return sorted({t.object for t in trials})
 
     def _resolve_backbone(self) -> dict:
-        from rig.train import load_backbone, resolve_backbone
+        from rig.learning.train import load_backbone, resolve_backbone
         name, weights, note = resolve_backbone(self.cfg.backbone, self.cfg.backbone_weights)
         if self.backbone is None:
             self.backbone = load_backbone(name, weights)
@@ -179,14 +179,14 @@ class Experiment:
         atomic_write_json(path, settings)
 
     def _fold_dataset(self, fold: dict):
-        from rig.datasets import build_dataset
+        from rig.learning.datasets import build_dataset
         return build_dataset(self.data, self.out / "folds" / fold["test"], seq_len=self.cfg.seq_len,
                              test_objects=fold["test"], val_objects=fold["val"], seed=self.cfg.seed,
                              cache_root=self.out)
 
     def _caches(self, ds, sources: list[str]) -> dict:
         """The shared caches (one per image source), built over every trial once."""
-        from rig.features import FeatureCache, default_preprocess, window_needs
+        from rig.learning.features import FeatureCache, default_preprocess, window_needs
         pre, pid = self.preprocess, self.preprocess_id
         if pre is None:
             pre, pid = default_preprocess()
@@ -212,9 +212,9 @@ class Experiment:
         return self.out / "runs" / row.folder / test
 
     def _run(self, row: TrainedRow, fold: dict, ds, caches: dict) -> dict:
-        from rig.evaluate import compute_metrics
+        from rig.learning.evaluate import compute_metrics
         from rig.models.checkpoint import load_checkpoint
-        from rig.train import TrainConfig, WindowBank, predict, train
+        from rig.learning.train import TrainConfig, WindowBank, predict, train
         import torch
 
         run = self.run_dir(row, fold["test"])
@@ -321,7 +321,7 @@ def _row_info(name: str) -> dict:
 def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> dict:
     """Per row: pooled metrics over all test windows, per-fold accuracies and their 95 % t interval; the
     per-fold choices of the selected and late-fusion rows; the ablation."""
-    from rig.evaluate import compute_metrics
+    from rig.learning.evaluate import compute_metrics
     rows = []
     for name, mine in by_row.items():
         y_true = [y for r in mine for y in r["windows"]["y_true"]]

@@ -5,12 +5,12 @@ A dataset is a folder:
 ```
 DATASET/manifest.json      what `build_dataset` wrote: source DATA folder, seq_len, label source, tactile
                            encoding, object -> split, one row per trial and per window
-DATASET/cache/<key>/       frozen-backbone features, one .npz per trial (rig.features); datasets built over
+DATASET/cache/<key>/       frozen-backbone features, one .npz per trial (rig.learning.features); datasets built over
                            the same DATA may share one cache folder elsewhere (manifest "cache_root")
 ```
 
 The manifest only points at trial files; the raw frames and raw tactile counts stay where acquisition wrote
-them, so the visual and tactile inputs are always derived from the originals (rig.features, rig.tactile_encoding).
+them, so the visual and tactile inputs are always derived from the originals (rig.learning.features, rig.learning.tactile_encoding).
 
 Windows: stride 1 over each trial's valid frames (first..last inclusive), so 21 valid frames and seq_len 13 give
 9 windows, as in the paper. With `lead_in` N > 0, windows may also start up to N frames before the first valid
@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from protocols.trial_files import PARTIAL_SUFFIX, Trial, TrialFormatError, atomic_write_json, read_trial
-from rig import tactile_encoding
+from rig.learning import tactile_encoding
 from rig.errors import UserError
 
 MANIFEST_NAME = "manifest.json"
@@ -63,7 +63,7 @@ def tactile_kind(trial: Trial) -> str:
 
 
 class ArrayTactile:
-    """XELA 4x4x3 arrays: encoded on load from the raw counts (rig.tactile_encoding)."""
+    """XELA 4x4x3 arrays: encoded on load from the raw counts (rig.learning.tactile_encoding)."""
 
     kind = "array"
     image_source = None                   # encoded from tactile.npy, no backbone
@@ -90,7 +90,7 @@ class OpticalTactile:
     """Optical tactile frames (a GelSight: Trial.tactile_image) that go through the frozen image backbone.
 
     Why through the backbone: a GelSight frame is a 640x480 picture of the gel's deformation, so the paper fed
-    it to an ImageNet CNN like the camera frames; its per-frame features are cached (rig.features, source
+    it to an ImageNet CNN like the camera frames; its per-frame features are cached (rig.learning.features, source
     "tactile_color") and the model takes them as (B, T, D). One sensor per trial (Li et al. used one GelSight)."""
 
     kind = "optical"
@@ -98,7 +98,7 @@ class OpticalTactile:
 
     def params(self, sensors: list[int]) -> dict:
         return {"kind": "optical", "source": self.image_source, "sensors": [0],
-                "input": "frozen image-backbone features of tactile_color/ frames (rig.features)"}
+                "input": "frozen image-backbone features of tactile_color/ frames (rig.learning.features)"}
 
     def check_trial(self, trial: Trial, sensors: list[int]) -> None:
         """Every valid frame must have its tactile image (a missing one would fail the cache build later)."""
@@ -113,7 +113,7 @@ class OpticalTactile:
 
 
 # The place a tactile modality plugs in: an object with kind, params(sensors), check_trial(trial, sensors),
-# load(trial, sensors), and image_source (None, or the rig.features source whose cached backbone features
+# load(trial, sensors), and image_source (None, or the rig.learning.features source whose cached backbone features
 # replace load() for training).
 TACTILE_KINDS: dict[str, object] = {"array": ArrayTactile(), "optical": OpticalTactile()}
 

@@ -16,9 +16,9 @@ report says so. With --model RUN the run's own backbone is benchmarked.
 Timings use the simulated rig at real-time speed, since latency is only meaningful against a real-time feed.
 
 Against the machine's floor: at start the bench measures the fp32 GEMM rate on 1 thread and on the monitor's
-threads (rig.machine_floor) and prints, beside each row, the backbone's floor (its GFLOP per frame at that
+threads (rig.bench.machine_floor) and prints, beside each row, the backbone's floor (its GFLOP per frame at that
 rate); then, with the simulated rig closed, every installed engine runs the backbone alone, side by side
-(rig.bench_engines), with each one's distance from the floor and from eager fp32. The load average goes into
+(rig.bench.engines), with each one's distance from the floor and from eager fp32. The load average goes into
 the report: on a shared machine every figure, the floor included, is of that moment.
 """
 from __future__ import annotations
@@ -36,12 +36,12 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.compute_device import add_device_arg
+from rig.learning.compute_device import add_device_arg
 
 BENCH_BACKBONES = ("resnet18", "resnet34")
 BENCH_IMAGE_SIZES = ("224x224", "128x96")    # the paper's input, and the 4:3 quarter that a CPU keeps up with
 BENCH_MODES = ("fp32", "fastest")
-ENGINES = ("torch", "onnxruntime", "openvino", "inductor")   # the side-by-side table's (rig.bench_engines)
+ENGINES = ("torch", "onnxruntime", "openvino", "inductor")   # the side-by-side table's (rig.bench.engines)
 DOC_PATH = Path(__file__).resolve().parent.parent / "docs" / "BENCHMARKS.md"
 SECTION_START = "<!-- bench monitor: start -->"
 SECTION_END = "<!-- bench monitor: end -->"
@@ -257,8 +257,8 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
               engine_reps: int = 15, device: str = "cpu") -> list[BenchRow]:
     import torch
 
-    from rig.bench_engines import format_engine_table, measure_engines, winners
-    from rig.machine_floor import backbone_gflop, gemm_rate, load_average
+    from rig.bench.engines import format_engine_table, measure_engines, winners
+    from rig.bench.machine_floor import backbone_gflop, gemm_rate, load_average
 
     from rig.build import build_rig
     from rig.config import load_config

@@ -5,7 +5,7 @@ jit-frozen, ONNX Runtime at each graph optimisation level and with its idle work
 OpenVINO's CPU plugin with the LATENCY or THROUGHPUT hint and with or without thread pinning, torch.compile's
 inductor with freezing) runs one frame at a time on 1 thread and on N threads. The variants take turns frame
 by frame, so on a shared machine every variant sees the same load, and each turn starts with one fp32 GEMM
-(rig.machine_floor) that measures the rate of that moment. Reported: median and best milliseconds; the floor
+(rig.bench.machine_floor) that measures the rate of that moment. Reported: median and best milliseconds; the floor
 (the frame's GFLOP at the best GEMM rate of the turns); the median over the turns of time / that turn's floor,
 which pairs each time with the load it met (a floor measured once at start is only as good as that moment: on
 a machine at load 16 it came out at a sixth of the quiet rate); the largest feature difference from eager fp32
@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from rig.bench_monitor import ENGINES
+from rig.bench.monitor import ENGINES
 
 
 @dataclass
@@ -95,7 +95,7 @@ def _variants(backbone, example: torch.Tensor, threads: int, engines,
 def measure_engines(label: str, backbone, width: int, height: int, threads_list=(1,), reps: int = 15,
                     engines=ENGINES, out=None) -> list[EngineRow]:
     """Rows for one backbone at width x height, for each thread count of `threads_list`."""
-    from rig.machine_floor import backbone_gflop, gemm_once
+    from rig.bench.machine_floor import backbone_gflop, gemm_once
     from rig.models.onnx_backend import export_onnx
     backbone = backbone.eval()
     gflop = backbone_gflop(backbone, width, height)

@@ -1,0 +1,3 @@
+"""Benchmarks behind `rig bench NAME`: one module per benchmark, each with `register_bench(subparsers)`.
+They print measured figures (with the machine's own floor where speed is the point) and write
+docs/BENCHMARKS.md; nothing here is imported by the commands that collect or learn."""
