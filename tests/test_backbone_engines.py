@@ -12,7 +12,7 @@ import torch
 from rig.models.backbones import build_backbone, image_preprocess
 from rig.models.onnx_backend import OPT_LEVELS, export_onnx, onnx_runner
 from rig.models.openvino_backend import HINTS, openvino_runner
-from rig.monitor.engine import _runner_candidates
+from rig.monitor.streaming import _runner_candidates
 
 SIZE = (64, 48)
 HAS_OPENVINO = importlib.util.find_spec("openvino") is not None

@@ -7,7 +7,8 @@ import torch
 from rig.cli import main as rig_main
 from rig.learning.compute_device import DEFAULT_DEVICE, pick_device
 from rig.errors import UserError
-from rig.monitor.engine import MonitorError, MonitorWorker, StreamingMonitor
+from rig.monitor.streaming import MonitorError, StreamingMonitor
+from rig.monitor.worker import MonitorWorker
 from rig.learning.train import TrainConfig
 
 
@@ -42,5 +43,5 @@ def test_the_monitor_refuses_cuda_without_a_gpu_before_loading_anything(no_gpu, 
         StreamingMonitor(tmp_path / "no-such-run", device="auto")
     # a collection that would carry on without a broken model still refuses the option (rig collect)
     with pytest.raises(MonitorError, match="--device cuda: no CUDA GPU"):
-        MonitorWorker(tmp_path / "no-such-run", on_failure="continue", device="cuda")
-    assert MonitorWorker(tmp_path / "no-such-run", on_failure="continue", device="auto").failed
+        MonitorWorker.open(tmp_path / "no-such-run", on_failure="continue", device="cuda")
+    assert MonitorWorker.open(tmp_path / "no-such-run", on_failure="continue", device="auto").failed

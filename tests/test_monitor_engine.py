@@ -13,8 +13,8 @@ from torch import nn
 from rig.models import build_model, model_spec
 from rig.models.backbones import build_backbone, imagenet_preprocess
 from rig.models.checkpoint import save_checkpoint
-from rig.monitor.engine import (DropOldestQueue, MonitorError, MonitorParts, MonitorWorker, StreamingMonitor,
-                                TactileInput, load_run, records_csv)
+from rig.monitor.streaming import MonitorError, MonitorParts, StreamingMonitor, TactileInput, load_run
+from rig.monitor.worker import DropOldestQueue, MonitorWorker, records_csv
 from rig.learning.tactile_encoding import encode_array
 
 
@@ -146,7 +146,7 @@ def test_worker_never_blocks_the_producer_and_counts_skipped_frames():
     backbone = TinyBackbone(delay_s=0.1)             # inference far slower than the 200 Hz feed
     model = build_model(model_spec("cnn-tcn", "both", visual_dim=8)).eval()
     images, raw, base = _stream(1, seed=2)
-    worker = MonitorWorker(MonitorParts(model, model.spec, backbone, TactileInput(), seq_len=3), queue_size=2)
+    worker = MonitorWorker.open(MonitorParts(model, model.spec, backbone, TactileInput(), seq_len=3), queue_size=2)
     n = 60
     with worker:
         worker.new_trial(base)
@@ -218,13 +218,13 @@ def test_missing_run_folder_is_a_clear_error_and_the_policy_applies(tmp_path):
         StreamingMonitor(tmp_path / "nope")
     with pytest.raises(MonitorError, match="no checkpoint.pt"):
         load_run(tmp_path)
-    worker = MonitorWorker(tmp_path / "nope", on_failure="continue")
+    worker = MonitorWorker.open(tmp_path / "nope", on_failure="continue")
     assert worker.failed and "not found" in worker.error and not worker.stop_requested
     worker.start()
     worker.submit(0, 0.0, None, None)             # ignored, does not raise
     assert not worker.alive
     with pytest.raises(MonitorError):
-        MonitorWorker(tmp_path / "nope", on_failure="stop")
+        MonitorWorker.open(tmp_path / "nope", on_failure="stop")
 
 
 def test_checkpoint_of_another_architecture_is_refused(tmp_path):
@@ -263,7 +263,7 @@ def test_load_run_reads_seq_len_threshold_and_backbone(tmp_path):
 
 
 def test_live_view_sparkline_and_status_lines():
-    from rig.monitor.engine import FrameRecord
+    from rig.monitor.worker import FrameRecord
     from rig.monitor.live_view import BARS, sparkline, status_lines
 
     assert sparkline([0.0, 1.0], 2) == BARS[0] + BARS[-1]

@@ -9,7 +9,8 @@ import pytest
 
 from rig.models import build_model, model_spec
 from rig.models.checkpoint import save_checkpoint
-from rig.monitor.engine import MonitorError, MonitorWorker, StreamingMonitor
+from rig.monitor.streaming import MonitorError, StreamingMonitor
+from rig.monitor.worker import MonitorWorker
 from rig.monitor.process import MonitorProcess
 
 
@@ -65,7 +66,7 @@ def test_process_monitor_equals_the_in_thread_monitor_and_ends(tmp_path):
 def test_worker_in_process_isolation_records_frames_and_reports_a_bad_run(tmp_path):
     run = _run(tmp_path, seq_len=2)
     images, raw, base = _frames(8, seed=1)
-    worker = MonitorWorker(run, isolation="process", mode="fp32", threads=1).start()
+    worker = MonitorWorker.open(run, isolation="process", mode="fp32", threads=1).start()
     try:
         worker.new_trial(base)
         for i in range(8):
@@ -79,12 +80,12 @@ def test_worker_in_process_isolation_records_frames_and_reports_a_bad_run(tmp_pa
         worker.stop()
     assert not worker.monitor.alive
     # A missing run: the child's one-line error, under either policy.
-    bad = MonitorWorker(tmp_path / "nope", isolation="process", on_failure="continue")
+    bad = MonitorWorker.open(tmp_path / "nope", isolation="process", on_failure="continue")
     assert bad.failed and "not found" in bad.error
     with pytest.raises(MonitorError, match="not found"):
-        MonitorWorker(tmp_path / "nope", isolation="process", on_failure="stop")
+        MonitorWorker.open(tmp_path / "nope", isolation="process", on_failure="stop")
     with pytest.raises(MonitorError, match="isolation"):
-        MonitorWorker(run, isolation="gpu")
+        MonitorWorker.open(run, isolation="gpu")
 
 
 def test_a_parts_factory_is_built_in_the_child():

@@ -14,7 +14,8 @@ from torch import nn
 from drivers.types import ColorFrame, TactileSample
 from protocols.hooks import TrialContext
 from protocols.recorder import LiveFrame
-from rig.monitor.engine import MonitorError, MonitorParts, MonitorWorker, StreamingMonitor
+from rig.monitor.streaming import MonitorError, MonitorParts, StreamingMonitor
+from rig.monitor.worker import MonitorWorker
 from rig.monitor.reflex import MONITOR_CSV, SlipReflex
 
 

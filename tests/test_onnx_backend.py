@@ -5,7 +5,7 @@ import numpy as np
 import torch
 
 from rig.models.backbones import build_backbone, imagenet_preprocess
-from rig.monitor.engine import _runner_candidates
+from rig.monitor.streaming import _runner_candidates
 from rig.models.onnx_backend import onnx_runner
 
 

@@ -129,7 +129,7 @@ def test_cli_end_to_end_640x480_and_compare(tmp_path, capsys, monkeypatch):
     assert info["image_size"] == [128, 96] and "128x96" in info["preprocess_id"]
     caches = sorted(d.name for d in (tmp_path / "ds" / "cache").iterdir())
     assert len(caches) == 1 and "area128x96" in caches[0]
-    from rig.monitor.engine import StreamingMonitor
+    from rig.monitor.streaming import StreamingMonitor
     mon = StreamingMonitor(tmp_path / "r1")
     assert mon.image_size == (128, 96) and "at 128x96" in mon.description
     assert run_cli(["train", *common, "--out", str(tmp_path / "r2"), "--model", "cnn-lstm",

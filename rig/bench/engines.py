@@ -54,7 +54,7 @@ def _variants(backbone, example: torch.Tensor, threads: int, engines,
               graph: bytes | None) -> list[tuple[str, str, Callable, float]]:
     """(engine, options, fn, set-up seconds) for every variant of `engines` that builds here; `graph`: the
     backbone's ONNX export, which ONNX Runtime and OpenVINO both read."""
-    from rig.monitor.engine import _channels_last
+    from rig.monitor.streaming import _channels_last
     out = []
 
     def add(engine, options, make):

@@ -93,7 +93,7 @@ def _random_parts(backbone_name: str, seq_len: int = 13, image_size: str | None 
 
     from rig.models import build_model, model_spec
     from rig.models.backbones import build_backbone, image_preprocess
-    from rig.monitor.engine import MonitorParts, TactileInput
+    from rig.monitor.streaming import MonitorParts, TactileInput
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)                 # the same parts wherever they are built (a monitor process too)
         backbone = build_backbone(backbone_name, None)
@@ -118,7 +118,7 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
     same parts as `parts`, here or in its own process (a run folder or a factory; rig.monitor.process)."""
     from protocols.grasp_lift import run_grasp_lift
     from protocols.hooks import Hooks, combine
-    from rig.monitor.engine import MonitorWorker, open_monitor
+    from rig.monitor.worker import MonitorWorker, open_monitor
     from rig.monitor.reflex import SlipReflex
 
     class _Place(Hooks):
@@ -183,7 +183,7 @@ def replay_agreement(parts, trial_dirs: list, threads: int | None, max_frames: i
     """The same recorded frames through fp32 and fastest-mode monitors: how far apart are p(slip) and the
     decisions?"""
     from protocols.trial_files import read_trial
-    from rig.monitor.engine import StreamingMonitor
+    from rig.monitor.streaming import StreamingMonitor
 
     ref = StreamingMonitor(parts, mode="fp32", threads=threads)
     fast = StreamingMonitor(parts, mode="fastest", threads=threads)
@@ -263,7 +263,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
     from rig.build import build_rig
     from rig.config import load_config
     from rig.errors import UserError
-    from rig.monitor.engine import load_run
+    from rig.monitor.streaming import load_run
 
     out = out or sys.stdout
     # The same threads for every row: a fastest-mode monitor in this process leaves torch at 1 thread.
@@ -385,7 +385,7 @@ def _input_size(parts) -> tuple[int, int]:
 
 
 def _bf16() -> str:
-    from rig.monitor.engine import bf16_native
+    from rig.monitor.streaming import bf16_native
     return "yes" if bf16_native() else "no (bf16 would be emulated: not used)"
 
 

@@ -69,12 +69,12 @@ def print_summary(summary: dict) -> None:
 
 
 def _slip_reflex(args, clock):
-    from rig.monitor.engine import MonitorWorker
+    from rig.monitor.worker import MonitorWorker
     from rig.monitor.reflex import SlipReflex
-    worker = MonitorWorker(args.monitor, clock=clock, on_failure=args.monitor_failure, mode=args.monitor_mode,
-                           isolation=args.monitor_isolation, threads=args.monitor_threads,
-                           device=args.monitor_device,
-                           threshold=args.monitor_threshold, confirm=args.monitor_confirm)
+    worker = MonitorWorker.open(args.monitor, clock=clock, on_failure=args.monitor_failure, mode=args.monitor_mode,
+                                isolation=args.monitor_isolation, threads=args.monitor_threads,
+                                device=args.monitor_device,
+                                threshold=args.monitor_threshold, confirm=args.monitor_confirm)
     return SlipReflex(worker, on_slip=args.on_slip, regrasp_step_mm=args.regrasp_step_mm,
                       max_regrasps=args.max_regrasps)
 

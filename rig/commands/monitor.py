@@ -30,7 +30,7 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rig.build import build_rig
-    from rig.monitor.engine import MonitorWorker, open_monitor
+    from rig.monitor.worker import MonitorWorker, open_monitor
     from rig.monitor.live_view import run_live
     from rig.monitor.video import MonitorVideo
 

@@ -1,6 +1,6 @@
 """When an online monitor would first decide "slip", computed offline from the window probabilities.
 
-Why offline: streaming inference equals the offline model on the same windows (rig.monitor.engine, tested), so
+Why offline: streaming inference equals the offline model on the same windows (rig.monitor.streaming, tested), so
 p(slip) of the window ending at each frame is exactly what the monitor would say at that frame if it skipped
 none. Scanning a trial's windows in order of their last frame gives the first slip decision without running
 the rig; `rig bench monitor` measures the same thing live, with the frames a busy CPU skips.

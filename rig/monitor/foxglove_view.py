@@ -59,7 +59,7 @@ class _Frame:
 
 @dataclass(frozen=True)
 class _Record:
-    record: object               # rig.monitor.engine.FrameRecord
+    record: object               # rig.monitor.streaming.FrameRecord
 
 
 @dataclass(frozen=True)

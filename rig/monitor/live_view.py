@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from rig.monitor.engine import FrameRecord, MonitorWorker, percentile
+from rig.monitor.worker import FrameRecord, MonitorWorker, percentile
 
 BARS = " ▁▂▃▄▅▆▇█"
 

@@ -2,10 +2,10 @@
 
 Why a process: in one process, the recorder's Python threads (camera queue, CAN reader, JPEG writer, and on the
 simulated rig the simulator itself) and the monitor take turns on one interpreter lock. Measured with the
-simulated rig (docs/BENCHMARKS.md): the same ONNX EfficientNet-Lite0 took 15-21 ms per frame alone but 60 ms
-beside the simulator in one process. A child process computes on its own core; the parent resizes each frame
+simulated rig, a backbone computes several times slower beside the simulator in one process than alone
+(docs/BENCHMARKS.md, "Live monitor"). A child process computes on its own core; the parent resizes each frame
 to the backbone's input (cv2 releases the GIL; the child's preprocessing would do the same resize first), pickles
-it (37 KB at 128x96) and waits on a pipe with the GIL released.
+it and waits on a pipe with the GIL released.
 
 `MonitorProcess` offers what MonitorWorker uses of a StreamingMonitor (push, hold, reset, description, backend,
 threshold, seq_len, ...), so the worker's drop-oldest queue, skip counting, records and failure policy are the
@@ -24,10 +24,10 @@ import time
 import numpy as np
 
 from rig.models.backbones import resize_frame
-from rig.monitor.engine import MonitorError, StepResult
+from rig.monitor.streaming import MonitorError, StepResult, StreamingMonitor
 
 START_TIMEOUT_S = 180.0         # loading a run and timing the fastest-mode candidates (ONNX export included)
-FRAME_TIMEOUT_S = 10.0          # one frame; far beyond any backbone here (ResNet34 fp32 ~110 ms)
+FRAME_TIMEOUT_S = 10.0          # one frame; far beyond any backbone's time per frame (docs/BENCHMARKS.md)
 
 
 def _one_line(err: BaseException) -> str:
@@ -38,15 +38,14 @@ def _one_line(err: BaseException) -> str:
 def _child(conn, source, kwargs: dict) -> None:
     """The child's loop: build the StreamingMonitor, say "ready", then serve push / hold / reset until "stop"."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from rig.monitor.engine import StreamingMonitor
     try:
         mon = StreamingMonitor(source, **kwargs)     # a factory source builds its parts here, in the child
     except Exception as err:             # reported to the parent, which raises it as a MonitorError
         conn.send(("error", str(err) if isinstance(err, MonitorError) else _one_line(err)))
         return
     # Everything built so far (torch, the model, the ONNX session) lives as long as the child: keep it out of
-    # the garbage collector's scans so that no collection of it lands inside a frame (child p95 26.1 -> 24.9 ms
-    # at 128x96 beside the simulated rig: within the noise there, free everywhere).
+    # the garbage collector's scans so that no collection of it lands inside a frame (measured: within the
+    # noise beside the simulated rig, and free everywhere).
     gc.freeze()
     conn.send(("ready", {"description": mon.description, "backend": mon.backend, "threshold": mon.threshold,
                          "confirm": mon.confirm, "seq_len": mon.seq_len, "threads": mon.threads, "mode": mon.mode,

@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from protocols.hooks import Hooks, TrialContext
-from rig.monitor.engine import FrameRecord, MonitorError, MonitorWorker, records_csv
+from rig.monitor.streaming import MonitorError
+from rig.monitor.worker import FrameRecord, MonitorWorker, records_csv
 
 ON_SLIP = ("log", "stop", "regrasp")
 MONITOR_CSV = "monitor.csv"

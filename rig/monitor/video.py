@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rig.monitor.engine import MonitorError
+from rig.monitor.streaming import MonitorError
 
 FOURCC = {".mp4": "mp4v", ".avi": "MJPG"}
 Z_FULL_SCALE = 8000.0        # counts of Z above baseline drawn as full heat (rig.learning.tactile_encoding's Z scale)
