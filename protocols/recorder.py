@@ -131,6 +131,9 @@ class Recorder:
     records without writing images (tests, dry runs).
     """
 
+    threads_cpu_s = 0.0            # CPU seconds of every recorder thread that has ended in this process (what
+    _cpu_lock = threading.Lock()   # `rig bench acquisition` reports as the recorder's share of a core)
+
     def __init__(self, devices: RigDevices, cfg: dict, writer=None, arm_poll_hz: float = 40.0,
                  read_timeout_s: float = 0.5, join_timeout_s: float = 5.0, keep_gray: bool = True):
         self.devices = devices
@@ -291,6 +294,9 @@ class Recorder:
                     if self._first_error is None:
                         self._first_error = exc if isinstance(exc, DeviceError) else \
                             DeviceError(f"recorder {threading.current_thread().name} failed: {exc!r}")
+            finally:
+                with Recorder._cpu_lock:
+                    Recorder.threads_cpu_s += time.thread_time()
         return run
 
     def _stopping_after(self, t: float) -> bool:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import rig.cli
-import rig.learning.train
+import rig.learning.experiment
 from protocols.trial_files import TrialWriter, trial_name
 from rig.errors import UserError
 from rig.learning.experiment import ExperimentConfig, ablation, fold_plan, run_experiment, t_interval
@@ -262,7 +262,7 @@ def test_array_tactile_data_is_refused(tmp_path):
 
 def _cli(argv, monkeypatch) -> int:
     monkeypatch.setattr(rig.cli, "COMMAND_MODULES", ["rig.commands.experiment", "rig.commands.import_cmd"])
-    monkeypatch.setattr(rig.learning.train, "load_backbone", lambda name, weights: TinyBackbone())
+    monkeypatch.setattr(rig.learning.experiment, "load_backbone", lambda name, weights: TinyBackbone())
     return rig.cli.main(argv)
 
 

@@ -1,36 +1,159 @@
-"""The imports that must never exist (DESIGN.md): checked on the source, so a violation fails CI."""
+"""The imports that must never exist (DESIGN.md): checked on the source, so a violation fails CI.
+
+Floors: drivers/ imports nothing of ours; mock/ and protocols/ only drivers/; rig/ on top. Inside rig/ the
+rooms have their own arrows: the shell (config, build, errors, ...) imports no room; models are pure torch;
+learning, exports and importers never reach a device-facing or user-facing room; the monitor never reaches a
+command; only the bench room (behind `rig bench`) imports benchmarks. And no module, at any level, imports
+itself back through others (an import cycle), counting the imports inside functions too."""
 import ast
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("drivers", "mock", "protocols", "rig")
 FORBIDDEN = {
     "drivers": {"rig", "protocols", "mock"},
     "mock": {"rig", "protocols"},
     "protocols": {"rig", "mock"},
     "rig/models": {"protocols"},
 }
+SHELL = {"__init__", "cli", "config", "config_limits", "build", "app_hooks", "errors", "log_setup", "signals",
+         "sim_faults"}
+ROOMS = {"commands", "learning", "models", "monitor", "bench", "exports", "importers"}
+USER_FACING = {"rig.cli", "rig.commands", "rig.bench"}
+ROOM_FORBIDDEN = {
+    "rig/models": {"rig.learning", "rig.monitor", "rig.exports", "rig.importers", "rig.build", "rig.config"} | USER_FACING,
+    "rig/learning": {"rig.monitor", "rig.exports", "rig.build"} | USER_FACING,
+    "rig/exports": {"rig.learning", "rig.monitor", "rig.build"} | USER_FACING,
+    "rig/importers": {"rig.learning", "rig.monitor", "rig.exports", "rig.build"} | USER_FACING,
+    "rig/monitor": USER_FACING,
+}
 
 
-def imported_packages(path: Path) -> set[str]:
+def imported_modules(path: Path) -> set[str]:
+    """Every absolute module an import statement in `path` names, inside functions too (`from a import b`
+    counts as `a` and, where b is a module of ours, `a.b`)."""
     tree = ast.parse(path.read_text(), filename=str(path))
     out = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            out.update(alias.name.split(".")[0] for alias in node.names)
+            out.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out.add(node.module.split(".")[0])
+            out.add(node.module)
+            out.update(f"{node.module}.{alias.name}" for alias in node.names)
     return out
 
 
-@pytest.mark.parametrize("package", sorted(FORBIDDEN))
-def test_no_forbidden_imports(package):
+def imported_packages(path: Path) -> set[str]:
+    return {m.split(".")[0] for m in imported_modules(path)}
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _our_modules() -> dict[str, Path]:
+    return {_module_name(f): f for pkg in PACKAGES for f in (ROOT / pkg).rglob("*.py")}
+
+
+def _violations(package: str, forbidden: set[str]) -> list[str]:
     files = sorted((ROOT / package).rglob("*.py"))
     assert files, f"{package} has no sources"
     bad = []
     for f in files:
-        hits = imported_packages(f) & FORBIDDEN[package]
+        hits = {m for m in imported_modules(f) if any(m == x or m.startswith(x + ".") for x in forbidden)}
+        if hits:
+            bad.append(f"{f.relative_to(ROOT)} imports {', '.join(sorted(hits))}")
+    return bad
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_no_forbidden_imports(package):
+    bad = _violations(package, FORBIDDEN[package])
+    assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize("room", sorted(ROOM_FORBIDDEN))
+def test_rooms_keep_their_arrows(room):
+    bad = _violations(room, ROOM_FORBIDDEN[room])
+    assert not bad, "\n".join(bad)
+
+
+def test_the_shell_imports_no_room():
+    bad = []
+    for name in sorted(SHELL - {"cli", "__init__"}):
+        hits = {m for m in imported_modules(ROOT / "rig" / f"{name}.py")
+                if m.startswith("rig.") and m.split(".")[1] in ROOMS}
+        if hits:
+            bad.append(f"rig/{name}.py imports {', '.join(sorted(hits))}")
+    assert not bad, "\n".join(bad)
+
+
+def test_rig_top_floor_is_the_shell_and_its_rooms():
+    loose = sorted(p.stem for p in (ROOT / "rig").glob("*.py") if p.stem not in SHELL)
+    assert not loose, f"modules outside a room: {loose} (put them in one of {sorted(ROOMS)})"
+    rooms = sorted(p.name for p in (ROOT / "rig").iterdir() if (p / "__init__.py").is_file())
+    assert set(rooms) == ROOMS, rooms
+
+
+def test_only_the_bench_room_imports_benchmarks():
+    bad = []
+    for name, f in _our_modules().items():
+        if name.startswith("rig.bench"):
+            continue
+        hits = {m for m in imported_modules(f) if m == "rig.bench" or m.startswith("rig.bench.")}
         if hits:
             bad.append(f"{f.relative_to(ROOT)} imports {', '.join(sorted(hits))}")
     assert not bad, "\n".join(bad)
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle of the graph, or None (iterative depth-first search)."""
+    state: dict[str, int] = {}
+    for root in sorted(graph):
+        if state.get(root):
+            continue
+        stack, path = [(root, iter(sorted(graph[root])))], [root]
+        state[root] = 1
+        while stack:
+            node, children = stack[-1]
+            child = next(children, None)
+            if child is None:
+                stack.pop()
+                path.pop()
+                state[node] = 2
+            elif state.get(child) == 1:
+                return path[path.index(child):] + [child]
+            elif not state.get(child):
+                state[child] = 1
+                stack.append((child, iter(sorted(graph[child]))))
+                path.append(child)
+    return None
+
+
+def _import_graph() -> dict[str, set[str]]:
+    modules = _our_modules()
+    graph = {}
+    for name, f in modules.items():
+        targets = set()
+        for m in imported_modules(f):
+            if m in modules and m != name and not name.startswith(m + "."):   # a package's own __init__
+                targets.add(m)
+        graph[name] = targets
+    return graph
+
+
+def test_no_import_cycle():
+    cycle = _cycle(_import_graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_the_cycle_finder_finds_a_planted_cycle():
+    graph = _import_graph()
+    graph["rig.monitor.process"] = graph["rig.monitor.process"] | {"rig.monitor.worker"}
+    cycle = _cycle(graph)
+    assert cycle is not None and cycle[0] == cycle[-1] and "rig.monitor.worker" in cycle

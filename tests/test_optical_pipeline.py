@@ -20,7 +20,8 @@ from rig.learning.datasets import build_dataset, load_dataset
 from rig.errors import UserError
 from rig.learning.evaluate import evaluate_run
 from rig.learning.features import FeatureCache
-from rig.learning.train import TrainConfig, WindowBank, train
+from rig.learning.train import TrainConfig, train
+from rig.learning.window_bank import WindowBank
 from tests.conftest_learning import TinyBackbone, tiny_preprocess
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "li2018-sample"

@@ -15,7 +15,9 @@ import torch
 from rig.learning.datasets import build_dataset, load_dataset
 from rig.errors import UserError
 from rig.learning.evaluate import compare_runs, compute_metrics, evaluate_run, format_table
-from rig.learning.train import TrainConfig, bench_epoch_times, read_curve, resolve_backbone, train
+from rig.bench.learning import bench_epoch_times
+from rig.learning.backbone_setup import resolve_backbone
+from rig.learning.train import TrainConfig, read_curve, train
 from tests.conftest_learning import TinyBackbone, make_data, run_cli, tiny_preprocess
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -202,7 +204,7 @@ def test_lead_in_dataset_trains_and_times_decisions_over_every_lift_window(tmp_p
     assert m["n"] == len(ds.windows("test"))                    # the metrics stay on the dataset's windows
     # one load serves both window sets: the selected bank is what a bank built over every lift window holds
     from rig.learning.evaluate import every_lift_window
-    from rig.learning.train import WindowBank
+    from rig.learning.window_bank import WindowBank
     bank = WindowBank(ds, "test", None, True)
     every = every_lift_window(ds)
     sel, built = bank.select(every.windows("test")), WindowBank(every, "test", None, True)

@@ -20,7 +20,13 @@ from typing import Callable
 import numpy as np
 import torch
 
-from rig.bench.monitor import ENGINES
+from rig.bench.machine_floor import backbone_gflop, gemm_once
+from rig.models.inductor_backend import inductor_runner
+from rig.models.onnx_backend import OPT_LEVELS, export_onnx, onnx_runner
+from rig.models.openvino_backend import openvino_runner
+from rig.monitor.streaming import channels_last_copy
+
+ENGINES = ("torch", "onnxruntime", "openvino", "inductor")   # the side-by-side table's, in its order
 
 
 @dataclass
@@ -54,7 +60,6 @@ def _variants(backbone, example: torch.Tensor, threads: int, engines,
               graph: bytes | None) -> list[tuple[str, str, Callable, float]]:
     """(engine, options, fn, set-up seconds) for every variant of `engines` that builds here; `graph`: the
     backbone's ONNX export, which ONNX Runtime and OpenVINO both read."""
-    from rig.monitor.streaming import _channels_last
     out = []
 
     def add(engine, options, make):
@@ -67,27 +72,24 @@ def _variants(backbone, example: torch.Tensor, threads: int, engines,
         add("torch eager", "fp32", lambda: (lambda x: backbone(x).float()))
 
         def frozen():
-            clm = _channels_last(backbone)
+            clm = channels_last_copy(backbone)
             xs = example.contiguous(memory_format=torch.channels_last)
             with torch.no_grad():
                 f = torch.jit.freeze(torch.jit.trace(clm, xs, check_trace=False))
             return lambda x: f(x.contiguous(memory_format=torch.channels_last)).float()
         add("torch jit", "channels_last, frozen", frozen)
     if "onnxruntime" in engines and graph is not None:
-        from rig.models.onnx_backend import OPT_LEVELS, onnx_runner
         for level in OPT_LEVELS:
             add("onnxruntime", f"opt {level}, workers sleep", lambda level=level: onnx_runner(
                 backbone, example, threads=threads, level=level, graph=graph))
         add("onnxruntime", "opt all, workers spin", lambda: onnx_runner(backbone, example, threads=threads,
                                                                          spinning=True, graph=graph))
     if "openvino" in engines and graph is not None:
-        from rig.models.openvino_backend import openvino_runner
         for hint, pin in (("LATENCY", False), ("LATENCY", True), ("THROUGHPUT", False)):
             add("openvino", f"{hint.lower()}, {'pinned' if pin else 'not pinned'}",
                 lambda hint=hint, pin=pin: openvino_runner(backbone, example, threads=threads, hint=hint,
                                                            pinning=pin, graph=graph))
     if "inductor" in engines and threads == 1:      # compiled per thread count: once, for the 1-thread floor
-        from rig.models.inductor_backend import inductor_runner
         add("torch inductor", "freezing", lambda: inductor_runner(backbone, example))
     return out
 
@@ -95,8 +97,6 @@ def _variants(backbone, example: torch.Tensor, threads: int, engines,
 def measure_engines(label: str, backbone, width: int, height: int, threads_list=(1,), reps: int = 15,
                     engines=ENGINES, out=None) -> list[EngineRow]:
     """Rows for one backbone at width x height, for each thread count of `threads_list`."""
-    from rig.bench.machine_floor import backbone_gflop, gemm_once
-    from rig.models.onnx_backend import export_onnx
     backbone = backbone.eval()
     gflop = backbone_gflop(backbone, width, height)
     gen = torch.Generator().manual_seed(0)

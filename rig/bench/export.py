@@ -10,8 +10,10 @@ import time
 from pathlib import Path
 
 from protocols.trial_files import list_trials
-from rig.bench.acquisition import machine_line
-from rig.bench.monitor import DOC_PATH, write_section
+from rig.bench.doc import DOC_PATH, machine_line, write_section
+from rig.cli import main as rig_main
+from rig.exports.lerobot import export_lerobot
+from rig.exports.mcap import export_mcap
 
 START, END = "<!-- bench:export -->", "<!-- /bench:export -->"
 PAGE = os.sysconf("SC_PAGE_SIZE")
@@ -54,7 +56,6 @@ def _folder_mb(path: Path) -> float:
 
 
 def collect(data: Path, object_name: str, trials: int) -> None:
-    from rig.cli import main as rig_main
     common = ["--mock", "--sim-speed", "max", "--object", object_name, "--data", str(data), "--quiet"]
     if rig_main(["calibrate-critical-width", *common]) or rig_main(["collect", "--trials", str(trials), *common]):
         raise RuntimeError(f"collecting {object_name} for the export benchmark failed")
@@ -73,8 +74,6 @@ def first_trials_view(data: Path, trials: int, view: Path) -> Path:
 
 
 def bench_export(data: Path | None = None, trials: int = 24, object_name: str = "can", out=print) -> dict:
-    from rig.exports.lerobot import export_lerobot
-    from rig.exports.mcap import export_mcap
     scratch = Path(tempfile.mkdtemp(prefix="rig-bench-export-"))
     if data is None:
         data = scratch / "data"
@@ -89,7 +88,7 @@ def bench_export(data: Path | None = None, trials: int = 24, object_name: str = 
         t0 = time.monotonic()
         le = export_lerobot(view, scratch / "lerobot", progress=False)
         t1 = time.monotonic()
-        mc = export_mcap(view, scratch / "all.mcap", progress=False)
+        export_mcap(view, scratch / "all.mcap", progress=False)
         t2 = time.monotonic()
     half = t0 + (t1 - t0) / 2
     r = {"trials": trials, "frames": frames, "codec": le.codec,

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import functools
 import os
-import platform
 import shutil
 import sys
 import tempfile
@@ -35,14 +34,28 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from mock.catalog import load_catalog
+from protocols.grasp_lift import run_grasp_lift
+from protocols.hooks import Hooks, combine
+from protocols.trial_files import read_trial
+from rig.bench.doc import DOC_PATH, cpu_model, write_section
+from rig.bench.engines import ENGINES, format_engine_table, measure_engines, winners
+from rig.bench.machine_floor import backbone_gflop, gemm_rate, load_average
+from rig.build import build_rig
+from rig.config import load_config
+from rig.errors import UserError
 from rig.learning.compute_device import add_device_arg
+from rig.models import build_model, model_spec
+from rig.models.backbones import DEFAULT_IMAGE_SIZE, build_backbone, image_preprocess, parse_image_size, resize_of
+from rig.monitor.reflex import SlipReflex
+from rig.monitor.streaming import MonitorParts, StreamingMonitor, TactileInput, bf16_native, load_run
+from rig.monitor.worker import MonitorWorker, open_monitor
 
 BENCH_BACKBONES = ("resnet18", "resnet34")
 BENCH_IMAGE_SIZES = ("224x224", "128x96")    # the paper's input, and the 4:3 quarter that a CPU keeps up with
 BENCH_MODES = ("fp32", "fastest")
-ENGINES = ("torch", "onnxruntime", "openvino", "inductor")   # the side-by-side table's (rig.bench.engines)
-DOC_PATH = Path(__file__).resolve().parent.parent / "docs" / "BENCHMARKS.md"
 SECTION_START = "<!-- bench monitor: start -->"
 SECTION_END = "<!-- bench monitor: end -->"
 
@@ -78,22 +91,8 @@ class BenchRow:
         return float(np.percentile(values, q)) if values else float("nan")
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _random_parts(backbone_name: str, seq_len: int = 13, image_size: str | None = None):
-    import torch
 
-    from rig.models import build_model, model_spec
-    from rig.models.backbones import build_backbone, image_preprocess
-    from rig.monitor.streaming import MonitorParts, TactileInput
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)                 # the same parts wherever they are built (a monitor process too)
         backbone = build_backbone(backbone_name, None)
@@ -116,10 +115,6 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
     """Grasp-lift trials for `seconds` of recording with the monitor attached; returns the row and, with
     keep_frames, the committed trial folders (for the accuracy replay). `source`: how the monitor builds the
     same parts as `parts`, here or in its own process (a run folder or a factory; rig.monitor.process)."""
-    from protocols.grasp_lift import run_grasp_lift
-    from protocols.hooks import Hooks, combine
-    from rig.monitor.worker import MonitorWorker, open_monitor
-    from rig.monitor.reflex import SlipReflex
 
     class _Place(Hooks):
         """The simulated operator: a fresh grasp (new friction draw) before each trial."""
@@ -182,8 +177,6 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
 def replay_agreement(parts, trial_dirs: list, threads: int | None, max_frames: int = 60) -> dict:
     """The same recorded frames through fp32 and fastest-mode monitors: how far apart are p(slip) and the
     decisions?"""
-    from protocols.trial_files import read_trial
-    from rig.monitor.streaming import StreamingMonitor
 
     ref = StreamingMonitor(parts, mode="fp32", threads=threads)
     fast = StreamingMonitor(parts, mode="fastest", threads=threads)
@@ -230,21 +223,6 @@ def _floor_text(floor) -> str:
     return " / ".join(f"{ms:.1f} ({t} thr)" for t, ms in floor) if floor else "-"
 
 
-def write_section(start: str, end: str, lines: list[str], path: Path = DOC_PATH) -> Path:
-    """Put one benchmark's section (between its `start` and `end` markers) into docs/BENCHMARKS.md, leaving
-    every other section alone."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    block = "\n".join([start, *lines, end])
-    text = path.read_text() if path.exists() else "# Benchmarks\n\nWritten by `rig bench NAME`; rerun to refresh.\n"
-    if start in text and end in text:
-        pre, rest = text.split(start, 1)
-        text = pre + block + rest.split(end, 1)[1]
-    else:
-        text = text.rstrip("\n") + "\n\n" + block + "\n"
-    path.write_text(text)
-    return path
-
-
 def write_doc(lines: list[str], path: Path = DOC_PATH) -> Path:
     """This benchmark's section of docs/BENCHMARKS.md."""
     return write_section(SECTION_START, SECTION_END, lines, path)
@@ -255,15 +233,8 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
               out=None, isolations=("process",), object_name: str | None = None,
               image_sizes=BENCH_IMAGE_SIZES, engines=ENGINES, floor_seconds: float = 3.0,
               engine_reps: int = 15, device: str = "cpu") -> list[BenchRow]:
-    import torch
 
-    from rig.bench.engines import format_engine_table, measure_engines, winners
-    from rig.bench.machine_floor import backbone_gflop, gemm_rate, load_average
 
-    from rig.build import build_rig
-    from rig.config import load_config
-    from rig.errors import UserError
-    from rig.monitor.streaming import load_run
 
     out = out or sys.stdout
     # The same threads for every row: a fastest-mode monitor in this process leaves torch at 1 thread.
@@ -296,7 +267,6 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
     try:
         spec = None
         if object_name is not None:
-            from mock.catalog import load_catalog
             catalog = load_catalog()
             if object_name not in catalog:
                 raise UserError(f"--object {object_name}: not in the simulated catalog (e.g. {next(iter(catalog))})")
@@ -380,12 +350,10 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
 
 def _input_size(parts) -> tuple[int, int]:
     """The backbone's input (width, height) of a configuration's preprocessing."""
-    from rig.models.backbones import DEFAULT_IMAGE_SIZE, resize_of
     return tuple(resize_of(parts.preprocess) or DEFAULT_IMAGE_SIZE)
 
 
 def _bf16() -> str:
-    from rig.monitor.streaming import bf16_native
     return "yes" if bf16_native() else "no (bf16 would be emulated: not used)"
 
 
@@ -415,7 +383,6 @@ def register_bench(sub) -> None:
 
 
 def _handler(args: argparse.Namespace) -> int:
-    from rig.errors import UserError
     if not args.seconds > 0:
         raise UserError("--seconds must be > 0")
     isolations = ("process", "thread") if args.isolation == "both" else (args.isolation,)
@@ -423,7 +390,6 @@ def _handler(args: argparse.Namespace) -> int:
     unknown = sorted(set(backbones) - {"resnet18", "resnet34", "efficientnet_lite0"})
     if unknown:
         raise UserError(f"--backbones: unknown {', '.join(unknown)} (resnet18, resnet34, efficientnet_lite0)")
-    from rig.models.backbones import parse_image_size
     try:
         sizes = tuple("{}x{}".format(*parse_image_size(t.strip())) for t in args.image_sizes.split(",") if t.strip())
     except ValueError as exc:

@@ -7,6 +7,8 @@ import importlib
 BENCH_MODULES = [
     "rig.bench.monitor",
     "rig.bench.acquisition",
+    "rig.bench.learning",
+    "rig.bench.everything",
     "rig.bench.faults",
     "rig.bench.export",
 ]

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+from tqdm import tqdm
 
 from protocols.trial_files import Trial, jpeg_size, list_trials
 from rig.errors import UserError
@@ -332,7 +333,6 @@ def _write(trials: list[Trial], data_dir: Path, root: Path, out: Path, repo_id: 
     index = 0
     bar = None
     if progress:
-        from tqdm import tqdm
         bar = tqdm(total=len(trials), desc=f"export lerobot {out.name}", unit="trial")
     try:
         for ep, trial in enumerate(trials):

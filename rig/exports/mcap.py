@@ -17,11 +17,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import foxglove
+from tqdm import tqdm
 
 from protocols.trial_files import Trial, list_trials, read_trial
 from rig.errors import UserError
 from rig.exports.foxglove_messages import (ChannelSet, FrameRow, frame_messages, monitor_message,
                                            tactile_native_message, trial_message)
+
 
 @dataclass
 class McapSummary:
@@ -101,7 +103,6 @@ def export_mcap(source: Path | str, out_file: Path | str, *, include_calibration
     writer = foxglove.open_mcap(tmp, context=context)
     bar = None
     if progress:
-        from tqdm import tqdm
         bar = tqdm(total=len(trials), desc=f"export mcap {out.name}", unit="trial")
     spans: list[tuple[float, float, str]] = []
     try:

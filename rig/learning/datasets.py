@@ -39,9 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mock.catalog import load_catalog
 from protocols.trial_files import PARTIAL_SUFFIX, Trial, TrialFormatError, atomic_write_json, read_trial
-from rig.learning import tactile_encoding
 from rig.errors import UserError
+from rig.learning import tactile_encoding
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = "rig-dataset"
@@ -140,7 +141,6 @@ def object_category(trial: Trial, catalog: dict | None) -> str:
 
 def _default_catalog() -> dict:
     try:
-        from mock.catalog import load_catalog
         return load_catalog()
     except Exception:       # the catalog is only a fallback for trials that do not record their category
         return {}

@@ -10,10 +10,16 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-
-from rig.learning.datasets import SLIP_CLASS
-from rig.learning.decision_timing import decision_timing, format_timing
 from rig.errors import UserError
+from rig.learning.backbone_setup import load_backbone, prepare_features
+from rig.learning.compute_device import pick_device
+from rig.learning.datasets import SLIP_CLASS, SPLITS, Dataset, load_dataset, trial_frames, trial_windows
+from rig.learning.decision_timing import decision_timing, format_timing
+from rig.learning.distributed import Dist
+from rig.learning.features import run_preprocess
+from rig.learning.plots import plot_confusion
+from rig.learning.window_bank import WindowBank, predict
+from rig.models.checkpoint import CheckpointError, load_checkpoint
 
 CLASS_NAMES = ["slip", "stable"]
 # The paper's Table (CNN-MSTCN, visual + tactile, its own dataset), printed under a comparison for reference.
@@ -65,7 +71,6 @@ def read_run_config(run: Path) -> dict:
 
 
 def _load_model(run: Path, config: dict):
-    from rig.models.checkpoint import CheckpointError, load_checkpoint
     expect = {k: config["spec"][k] for k in ("arch", "modality") if k in config.get("spec", {})}
     try:
         model, spec, extra = load_checkpoint(run / "checkpoint.pt", expect=expect)
@@ -83,7 +88,6 @@ def _load_model(run: Path, config: dict):
 def every_lift_window(ds):
     """The dataset with every window of its frame ranges, none left out for not showing the slip yet: what an
     online monitor meets (for the decision timing)."""
-    from rig.learning.datasets import Dataset, trial_frames, trial_windows
     windows = []
     for t in ds.trials():
         lo, hi = trial_frames(t)
@@ -96,10 +100,6 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
                  device: str = "auto", progress: bool = True, write: bool = True) -> dict:
     """Metrics of RUN's best checkpoint on DATASET's split; writes RUN/metrics.json (metrics_<split>.json for
     another split than test) and the confusion matrix PNG."""
-    from rig.learning.datasets import SPLITS, load_dataset
-    from rig.learning.features import run_preprocess
-    from rig.learning.plots import plot_confusion
-    from rig.learning.train import Dist, WindowBank, load_backbone, pick_device, predict, prepare_features
 
     run = Path(run)
     if split not in SPLITS:

@@ -34,15 +34,24 @@ import shutil
 import sys
 import time
 from dataclasses import dataclass, field
+from itertools import combinations
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from protocols.trial_files import TrialFormatError, atomic_write_json, list_trials
 from rig.errors import UserError
-from rig.learning.gelsight_flow import FLOW_SOURCE, flow_cache
+from rig.learning.backbone_setup import load_backbone, resolve_backbone
+from rig.learning.datasets import build_dataset
+from rig.learning.evaluate import compute_metrics
 from rig.learning.experiment_rows import (LATE_GAINS, OPTIONS, SELECTED, LateRow, TrainedRow, late_fusion, parse_row,
-                                 select_by_validation, trained_rows)
+                                          select_by_validation, trained_rows)
+from rig.learning.features import FeatureCache, default_preprocess, flow_cache, window_needs
+from rig.learning.gelsight_flow import FLOW_SOURCE
+from rig.learning.train import TrainConfig, train
+from rig.learning.window_bank import WindowBank, predict
+from rig.models.checkpoint import load_checkpoint
 
 SEQ_LEN = 8        # the paper's window for this data (21 frames per grasp -> 14 windows)
 # The rows, in table order (and training order); the first is the default configuration. These are the rows
@@ -156,7 +165,6 @@ class Experiment:
         return sorted({t.object for t in trials})
 
     def _resolve_backbone(self) -> dict:
-        from rig.learning.train import load_backbone, resolve_backbone
         name, weights, note = resolve_backbone(self.cfg.backbone, self.cfg.backbone_weights)
         if self.backbone is None:
             self.backbone = load_backbone(name, weights)
@@ -179,14 +187,12 @@ class Experiment:
         atomic_write_json(path, settings)
 
     def _fold_dataset(self, fold: dict):
-        from rig.learning.datasets import build_dataset
         return build_dataset(self.data, self.out / "folds" / fold["test"], seq_len=self.cfg.seq_len,
                              test_objects=fold["test"], val_objects=fold["val"], seed=self.cfg.seed,
                              cache_root=self.out)
 
     def _caches(self, ds, sources: list[str]) -> dict:
         """The shared caches (one per image source), built over every trial once."""
-        from rig.learning.features import FeatureCache, default_preprocess, window_needs
         pre, pid = self.preprocess, self.preprocess_id
         if pre is None:
             pre, pid = default_preprocess()
@@ -212,10 +218,6 @@ class Experiment:
         return self.out / "runs" / row.folder / test
 
     def _run(self, row: TrainedRow, fold: dict, ds, caches: dict) -> dict:
-        from rig.learning.evaluate import compute_metrics
-        from rig.models.checkpoint import load_checkpoint
-        from rig.learning.train import TrainConfig, WindowBank, predict, train
-        import torch
 
         run = self.run_dir(row, fold["test"])
         resume = (run / "last.pt").exists()
@@ -321,7 +323,6 @@ def _row_info(name: str) -> dict:
 def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> dict:
     """Per row: pooled metrics over all test windows, per-fold accuracies and their 95 % t interval; the
     per-fold choices of the selected and late-fusion rows; the ablation."""
-    from rig.learning.evaluate import compute_metrics
     rows = []
     for name, mine in by_row.items():
         y_true = [y for r in mine for y in r["windows"]["y_true"]]
@@ -352,7 +353,6 @@ def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> d
 def ablation(rows: list[dict]) -> list[dict]:
     """For each trained row with options: the pooled accuracy its options add over the same model and modality
     with fewer options, against each largest such subset that was run (one option where that row exists)."""
-    from itertools import combinations
     acc = {r["row"]: r["pooled"]["accuracy"] for r in rows}
     out = []
     for r in rows:

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig.errors import UserError
+from rig.learning.evaluate import compute_metrics
+from rig.models import ARCHS, MODALITIES
 
 SELECTED = "selected by validation"
 LATE_PREFIX = "late:"
@@ -87,7 +89,6 @@ class LateRow:
 
 def parse_row(name: str):
     """A TrainedRow or LateRow from its name; SELECTED is not parsed here. Bad names raise UserError."""
-    from rig.models import ARCHS, MODALITIES
     name = name.strip()
     if name.startswith(LATE_PREFIX):
         parts = name[len(LATE_PREFIX):].split("&")
@@ -134,7 +135,6 @@ def _log_loss(y: np.ndarray, z: np.ndarray) -> float:
 
 def late_fusion(row: LateRow, tactile: dict, visual: dict) -> dict:
     """One fold of a late-fusion row from the fold results of its tactile and visual rows."""
-    from rig.learning.evaluate import compute_metrics
     for part in (tactile, visual):
         if "log_odds" not in part["val_windows"]:
             raise UserError(f"{part['row']} fold {part['test']}: its result.json predates late fusion; delete "

@@ -27,9 +27,15 @@ from typing import Callable
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
+from protocols.trial_files import read_trial
+from rig.errors import UserError
+from rig.learning.datasets import trial_frames
 from rig.learning.gelsight_change import tactile_change
-from rig.learning.gelsight_flow import flow_features
+from rig.learning.gelsight_flow import FLOW_PREPROCESS_ID, FLOW_SOURCE, FlowExtractor, flow_features, flow_preprocess
+from rig.models.backbones import Backbone, image_preprocess
+from rig.models.onnx_backend import onnx_runner
 
 CACHE_DIR = "cache"
 # Which frames of a trial go through the backbone: the colour camera, optical tactile frames (a GelSight;
@@ -59,14 +65,12 @@ def auto_threads() -> int:
 
 def default_preprocess(image_size=None):
     """(fn, cache id) of the ImageNet preprocessing at `image_size` ("WxH" or (w, h); None: 224x224)."""
-    from rig.models.backbones import image_preprocess
     return image_preprocess(image_size)
 
 
 def run_preprocess(backbone_info: dict | None):
     """(fn, cache id) of the preprocessing a run's features were made with, from RUN/config.json's "backbone"
     block (runs from before `--image-size` recorded none: 224x224)."""
-    from rig.errors import UserError
     info = backbone_info if isinstance(backbone_info, dict) else {}
     try:
         fn, pid = default_preprocess(info.get("image_size"))
@@ -175,8 +179,6 @@ class FeatureCache:
         return total
 
     def _compute(self, todo, mine, total, batch_size, progress, rank) -> None:
-        from protocols.trial_files import read_trial
-        from tqdm import tqdm
 
         bar = tqdm(total=total, desc=f"features {self.backbone.name}", unit="frame", file=sys.stderr,
                    disable=not progress or rank != 0, dynamic_ncols=True)   # rank 0 shows its share
@@ -214,9 +216,7 @@ class FeatureCache:
         """On the CPU, the backbone through ONNX Runtime (2-3x faster here, features within 1e-5 of PyTorch's,
         checked on the example); else, or where it is not installed, or for a backbone that is not one of the
         project's (test stand-ins count their calls), the PyTorch module itself."""
-        from rig.models.backbones import Backbone
         if self.device.type == "cpu" and isinstance(self.backbone, Backbone):
-            from rig.models.onnx_backend import onnx_runner
             fast = onnx_runner(self.backbone, example, threads=torch.get_num_threads())
             if fast is not None:
                 return fast
@@ -241,10 +241,15 @@ class FeatureCache:
 def window_needs(dataset, splits=None) -> dict[str, list[int]]:
     """trial -> the frames its windows use (the valid range, with any lead-in), for the given splits (all when
     None)."""
-    from rig.learning.datasets import trial_frames
     needs = {}
     for t in dataset.trials():
         if splits is None or t["split"] in splits:
             first, last = trial_frames(t)
             needs[t["path"]] = list(range(first, last + 1))
     return needs
+
+
+def flow_cache(cache_root, data_dir):
+    """The marker-flow FeatureCache under cache_root for the trials of data_dir."""
+    return FeatureCache(cache_root, FlowExtractor(), data_dir, preprocess=flow_preprocess,
+                        preprocess_id=FLOW_PREPROCESS_ID, source=FLOW_SOURCE)

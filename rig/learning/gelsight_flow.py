@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+
 FLOW_SOURCE = "tactile_flow"
 FLOW_SIZE = (160, 120)          # (w, h) the flow is computed at (640x480 frames / 4)
 GRID = 4
@@ -71,10 +72,3 @@ class FlowExtractor(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x
-
-
-def flow_cache(cache_root, data_dir):
-    """The marker-flow FeatureCache under cache_root for the trials of data_dir."""
-    from rig.learning.features import FeatureCache
-    return FeatureCache(cache_root, FlowExtractor(), data_dir, preprocess=flow_preprocess,
-                        preprocess_id=FLOW_PREPROCESS_ID, source=FLOW_SOURCE)

@@ -12,6 +12,10 @@ import time
 
 import numpy as np
 
+from drivers.errors import DeviceError
+from protocols.hooks import TrialContext
+from protocols.recorder import Recorder
+from rig.monitor.reflex import SlipReflex, tactile_from_live
 from rig.monitor.worker import FrameRecord, MonitorWorker, percentile
 
 BARS = " ▁▂▃▄▅▆▇█"
@@ -101,11 +105,7 @@ def run_live(devices, cfg: dict, worker: MonitorWorker, seconds: float | None, *
     redrawing the view; with `video` (a MonitorVideo) write every recorded frame with the latest decision;
     `hooks` (e.g. the Foxglove view) see the run as one trial, "live". Returns the monitor's summary (the
     same dict `rig collect` puts in meta)."""
-    from protocols.hooks import TrialContext
-    from protocols.recorder import Recorder
-    from rig.monitor.reflex import SlipReflex, tactile_from_live
 
-    from drivers.errors import DeviceError
     try:                                   # the baseline from the last trial, or one taken now (no contact)
         devices.tactile.baseline()
     except DeviceError:

@@ -45,9 +45,15 @@ import numpy as np
 import torch
 from torch import nn
 
+from rig.errors import UserError
 from rig.learning.compute_device import DEFAULT_DEVICE, pick_device
 from rig.learning.datasets import SLIP_CLASS
-from rig.errors import UserError
+from rig.learning.features import run_preprocess
+from rig.learning.tactile_encoding import encode_array
+from rig.models.backbones import bf16_supported, build_backbone, image_preprocess, resize_of
+from rig.models.checkpoint import load_checkpoint
+from rig.models.onnx_backend import export_onnx, onnx_runner
+from rig.models.openvino_backend import openvino_runner
 
 MODES = ("fp32", "bf16", "fastest")
 WARMUPS = ("none", "pad")
@@ -78,7 +84,6 @@ class TactileInput:
         self._baseline = None if baseline is None else np.asarray(baseline, dtype=np.float64)
 
     def __call__(self, raw: np.ndarray) -> np.ndarray:
-        from rig.learning.tactile_encoding import encode_array
         raw = np.asarray(raw)
         if self._baseline is None:
             self._baseline = raw.astype(np.float64)
@@ -127,7 +132,6 @@ def load_run(run_dir: str | Path, backbone_weights: str | None = None) -> Monito
     were trained on, checked against the file now found), the tactile sensors, and an optional decision
     threshold. `backbone_weights` overrides the weights path recorded by training.
     """
-    from rig.models.checkpoint import load_checkpoint
 
     run = Path(run_dir)
     if not run.is_dir():
@@ -155,8 +159,6 @@ def load_run(run_dir: str | Path, backbone_weights: str | None = None) -> Monito
     backbone = preprocess = None
     pretrained = None
     if spec.get("modality") in ("visual", "both"):
-        from rig.learning.features import run_preprocess
-        from rig.models.backbones import build_backbone
         try:
             preprocess, _ = run_preprocess(merged.get("backbone"))
         except UserError as err:
@@ -199,13 +201,12 @@ def load_run(run_dir: str | Path, backbone_weights: str | None = None) -> Monito
 def bf16_native() -> bool:
     """True when the CPU computes bf16 natively (AVX512-BF16 or AMX); see rig.models.backbones."""
     try:
-        from rig.models.backbones import bf16_supported
         return bool(bf16_supported())
     except ImportError:
         return False
 
 
-def _channels_last(module: nn.Module) -> nn.Module:
+def channels_last_copy(module: nn.Module) -> nn.Module:
     m = copy.deepcopy(module)
     if hasattr(m, "to_channels_last"):
         m.to_channels_last()
@@ -240,10 +241,10 @@ def _runner_candidates(backbone: nn.Module, example: torch.Tensor, mode: str) ->
         if not native:
             warnings.warn("this CPU has no native bf16 (AVX512-BF16/AMX): the monitor runs channels_last fp32",
                           RuntimeWarning, stacklevel=3)
-            return [("channels_last fp32 (no native bf16)", cl(_channels_last(backbone)))]
-        return [("channels_last bf16-autocast", bf16(_channels_last(backbone)))]
+            return [("channels_last fp32 (no native bf16)", cl(channels_last_copy(backbone)))]
+        return [("channels_last bf16-autocast", bf16(channels_last_copy(backbone)))]
     cands = [("eager fp32", eager(backbone))]
-    clm = _channels_last(backbone)
+    clm = channels_last_copy(backbone)
     cands.append(("channels_last fp32", cl(clm)))
     try:
         with torch.no_grad(), warnings.catch_warnings():
@@ -256,8 +257,6 @@ def _runner_candidates(backbone: nn.Module, example: torch.Tensor, mode: str) ->
                       RuntimeWarning, stacklevel=3)
     if native:
         cands.append(("channels_last bf16-autocast", bf16(clm)))
-    from rig.models.onnx_backend import export_onnx, onnx_runner
-    from rig.models.openvino_backend import openvino_runner
     graph = export_onnx(backbone, example)          # one export for both engines
     if graph is not None:
         for name, make in (("onnxruntime fp32", onnx_runner), ("openvino fp32", openvino_runner)):
@@ -388,7 +387,6 @@ class StreamingMonitor:
             torch.set_num_threads(int(threads))
         self.threads = torch.get_num_threads()
         if parts.preprocess is None and self.uses_visual:
-            from rig.models.backbones import image_preprocess
             parts.preprocess = image_preprocess()[0]
         self.speed_table: list[tuple[str, float]] = []
         self.backend = "no visual backbone"
@@ -411,7 +409,6 @@ class StreamingMonitor:
 
     # ------------------------------------------------------------------------------------------ set-up
     def _prepare_backbone(self) -> None:
-        from rig.models.backbones import resize_of
         example = self.parts.preprocess(np.zeros((1, 240, 320, 3), dtype=np.uint8)).to(self.device)
         self.image_size = (int(example.shape[-1]), int(example.shape[-2]))
         self.frame_resize = resize_of(self.parts.preprocess)

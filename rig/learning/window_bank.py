@@ -1,0 +1,107 @@
+"""One split's model inputs held in memory (cached backbone features, encoded tactile readings) and the
+windows over them, so a training batch is one gather per modality and an epoch never runs the backbone;
+`predict` runs a model over a whole bank."""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+from torch import nn
+
+from protocols.trial_files import read_trial
+from rig.errors import UserError
+from rig.learning.datasets import Dataset, tactile_handler, trial_frames
+from rig.learning.features import FeatureCache, window_needs
+
+
+class WindowBank:
+    """One split's inputs in memory: per-frame visual features and tactile inputs stacked over trials, and for
+    each window the row indices of its frames. `batch(ids)` is one gather per modality.
+
+    Tactile input is the encoded XELA readings (array kind) or, for optical tactile frames, their cached
+    backbone features from `tactile_cache` (when None: a cache of the same backbone as `cache`, built for this
+    split where frames are missing)."""
+
+    def __init__(self, ds: Dataset, split: str, cache=None, tactile: bool = True, tactile_cache=None):
+        trials = ds.trials(split)
+        if not trials:
+            raise UserError(f"the {split} split of {ds.root} is empty")
+        self.split = split
+        offsets, vis, tac, row = {}, [], [], 0
+        handler = tactile_handler(ds.tactile_kind) if tactile else None
+        if handler is not None and handler.image_source:
+            tactile_cache = tactile_cache or _sibling_cache(ds, cache, handler.image_source, split)
+        for t in trials:
+            first, last = trial_frames(t)
+            frames = list(range(first, last + 1))
+            offsets[t["path"]] = (row, first)
+            row += len(frames)
+            if cache is not None:
+                vis.append(cache.load(t["path"], frames))
+            if handler is not None and handler.image_source:
+                tac.append(tactile_cache.load(t["path"], frames))
+            elif handler is not None:
+                tac.append(handler.load(read_trial(ds.data_dir / t["path"]), ds.sensors)[first:last + 1])
+        self.visual = torch.from_numpy(np.concatenate(vis)) if vis else None
+        self.tactile = torch.from_numpy(np.concatenate(tac)) if tac else None
+        self.seq_len = ds.seq_len
+        self._offsets = offsets
+        self._set_windows(ds.windows(split))
+
+    def _set_windows(self, windows: list[dict]) -> None:
+        offsets = self._offsets
+        steps = torch.arange(self.seq_len)
+        base = torch.tensor([offsets[w["trial"]][0] + w["start"] - offsets[w["trial"]][1] for w in windows])
+        self.index = base[:, None] + steps[None, :]
+        self.labels = torch.tensor([w["label"] for w in windows], dtype=torch.long)
+        self.objects = [w["object"] for w in windows]
+        self.categories = [w["category"] for w in windows]
+        self.trials = [w["trial"] for w in windows]
+        self.starts = [w["start"] for w in windows]
+
+    def select(self, windows: list[dict]) -> "WindowBank":
+        """The same loaded inputs (shared, not copied) with other windows over the same trials' frames: one
+        load serves a lead-in dataset's windows and every lift window of its trials (rig evaluate)."""
+        other = copy.copy(self)
+        missing = sorted({w["trial"] for w in windows} - set(self._offsets))
+        if missing:
+            raise ValueError(f"windows of trials not loaded in this bank: {', '.join(missing[:3])}")
+        other._set_windows(windows)
+        return other
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def batch(self, ids: torch.Tensor, device: torch.device):
+        rows = self.index[ids]
+        v = None if self.visual is None else self.visual[rows].to(device, non_blocking=True)
+        t = None if self.tactile is None else self.tactile[rows].to(device, non_blocking=True)
+        return v, t, self.labels[ids].to(device)
+
+
+def _sibling_cache(ds: Dataset, cache, source: str, split: str):
+    """The cache of `cache`'s backbone over another image source, complete for `split`."""
+    if cache is None:
+        raise UserError(f"dataset {ds.root} has {ds.tactile_kind} tactile frames: they need the image backbone's "
+                        f"features (pass the run's backbone; tactile-only optical runs need a tactile cache)")
+    other = FeatureCache(ds.cache_root, cache.backbone, ds.data_dir, preprocess=cache.preprocess,
+                         preprocess_id=cache.preprocess_id, device=cache.device, source=source)
+    other.build(window_needs(ds, (split,)), progress=False)
+    return other
+
+
+def predict(model: nn.Module, bank: WindowBank, device: torch.device, batch_size: int = 512):
+    """(probabilities (N, 2), mean cross-entropy) over a whole bank, in eval mode."""
+    was_training = model.training
+    model.eval()
+    probs, loss = [], 0.0
+    with torch.no_grad():
+        for start in range(0, len(bank), batch_size):
+            ids = torch.arange(start, min(start + batch_size, len(bank)))
+            v, t, y = bank.batch(ids, device)
+            logits = model(v, t)
+            loss += nn.functional.cross_entropy(logits, y, reduction="sum").item()
+            probs.append(torch.softmax(logits.float(), dim=1).cpu())
+    model.train(was_training)
+    return torch.cat(probs), loss / max(1, len(bank))
