@@ -4,6 +4,10 @@
 ...)` starts the simulated rig and connects the SAME drivers to its simulated devices (the xArm driver gets the
 simulated XArmAPI object, the camera driver a pyrealsense2 context holding a software device, the XELA driver a
 python-can virtual bus). Everything above (protocols, the monitor) receives only `RigDevices`.
+
+The device and simulator imports sit inside the two builders on purpose: a lab machine on real hardware never
+loads the simulator, a simulated run never needs a vendor SDK it does not use, and the commands that import
+this module to build their parser stay fast (rig/commands/__init__.py).
 """
 from __future__ import annotations
 
