@@ -20,9 +20,8 @@ class Trapezoid:
     a_max: float
 
     def __post_init__(self):
-        # The physics steps at 500 Hz and asks every motion where it is; recomputing the norm and the phases
-        # 4-5 times a step cost the simulated rig's recording process 64.5 -> 59.0 % of a core (at() 30 -> 6 us),
-        # so they are derived once here.
+        # The physics steps at 500 Hz and asks every motion where it is several times a step, so the norm and
+        # the phases are derived once here (what that saved: docs/BENCHMARKS.md, "Figures behind code choices").
         length = float(np.linalg.norm(self.end - self.start))
         unit = (self.end - self.start) / length if length > 0 else np.zeros_like(self.start, dtype=float)
         object.__setattr__(self, "_length", length)

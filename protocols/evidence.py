@@ -300,14 +300,3 @@ def compute_evidence(gray_frames: list[np.ndarray], phases: list[str], gripper_m
 def seg_has_lift(phases: list[str]) -> bool:
     return _segment(phases) is not None
 
-
-def evidence_from_trial(trial, ecfg: dict | None = None, image_scale: float = 0.5) -> dict:
-    """Recompute the evidence of a trial on disk (protocols.trial_files.Trial) from its JPEGs and tactile."""
-    ecfg = ecfg or trial.meta["config"]["evidence"]
-    gray = []
-    for i in range(trial.n_frames):
-        g = cv2.cvtColor(trial.image(i), cv2.COLOR_RGB2GRAY)
-        gray.append(cv2.resize(g, None, fx=image_scale, fy=image_scale, interpolation=cv2.INTER_AREA))
-    phases = [r["phase"] for r in trial.frames]
-    return compute_evidence(gray, phases, list(trial.column("gripper_mm")), trial.tactile(),
-                            trial.tactile_baseline(), ecfg, image_scale=image_scale)

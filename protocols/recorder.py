@@ -16,7 +16,7 @@ each sensor NEAREST in time, so the age is at most half a tactile period when no
 devices' own timestamps, each stream's mapped onto the rig clock (`device_times_on_host_clock`), not on the
 host stamps: a host stamp is taken when a driver thread gets to the sample, and that queueing delay varies
 by up to two tactile periods (a reader that runs late, a camera frame that waited in its queue), so pairing on
-host stamps picked a reading up to 10 ms away at p95 where one 5 ms away existed. `tactile_age_ms_k` =
+host stamps picked readings farther away than the nearest one (docs/BENCHMARKS.md). `tactile_age_ms_k` =
 (t_frame - t_reading) * 1000 on those mapped times, signed: negative means the reading was taken up to half
 a period after the frame. A stream whose device clock is not one steady clock over the trial (missing, not
 increasing, or drifting by more than MAX_CLOCK_SPREAD_S against the host) is paired on its host stamps. Arm
@@ -53,8 +53,8 @@ from protocols.sync_report import trial_report
 GRAY_SCALE = 0.5               # evidence works on half-size grey copies (memory: 77 kB per frame)
 TACTILE_KEEP_BEFORE_S = 0.1    # readings this long before start() are kept so the first frame can pair
 MAX_CLOCK_SPREAD_S = 1.0       # host-minus-device lags spread wider: that device clock is not used to pair (a
-                               # stalled reader's burst spread them 0.28 s on a loaded machine; a drifting or
-                               # jumping device clock moves them by far more over a trial)
+                               # stalled reader's burst spreads them less, a drifting or jumping device clock by
+                               # far more over a trial: docs/BENCHMARKS.md, "Figures behind code choices")
 
 
 @dataclass
@@ -184,9 +184,9 @@ class Recorder:
         """Call `callback(LiveFrame)` in the camera thread for every new frame; returns the function that stops it.
 
         For a consumer that only hands the frame on (O(1) and never waiting, e.g. a drop-oldest put), this saves
-        the thread and the hand-off per frame that `subscribe` costs: measured 0.7 ms of p95 latency to the live
-        monitor beside the simulated rig. A callback that raises is dropped and its error kept in
-        `listener_errors` (and the sync report); the recording carries on."""
+        the thread and the hand-off per frame that `subscribe` costs (what that saves the live monitor:
+        docs/BENCHMARKS.md). A callback that raises is dropped and its error kept in `listener_errors` (and the
+        sync report); the recording carries on."""
         with self._lock:
             self._listeners.append(callback)
 
