@@ -1,11 +1,13 @@
 """What every XELA tactile source does once a reading is assembled, whichever way it arrived (CAN frames decoded
 by drivers/xela.py, a capture replayed through the same driver, or JSON from XELA's server in
-drivers/xela_server.py): count it, hand it out in arrival order from a bounded queue, keep the newest per
-sensor, measure the rate on device time, and average a baseline.
+drivers/xela_server.py): count it, hand it out in arrival order from a bounded drop-oldest queue
+(drivers/drop_oldest.py; a reading it drops counts in its sensor's `overflowed`), keep the newest per sensor,
+measure the rate on device time, and average a baseline.
 
-`read()` timeouts are wall-clock: they bound how long a caller can block. A subclass runs the reader thread and
-calls `_deliver_locked` under `self._cond` for each reading; it names itself in `_silence_message` (why nothing
-came) and `_sensor_name` (for the baseline's error).
+`read()` timeouts are wall-clock: they bound how long a caller can block. A subclass runs the reader thread,
+calls `_deliver_locked` under `self._lock` for each reading, and marks its life with `_mark_started`,
+`_mark_stopped` and `_reader_failed` (which wake a waiting `read()`); it names itself in `_silence_message` (why
+nothing came) and `_sensor_name` (for the baseline's error).
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import time
 import numpy as np
 
 from drivers.clock import HOST_CLOCK
+from drivers.drop_oldest import DropOldestQueue
 from drivers.errors import TactileError
 from drivers.types import Clock, StreamStats, TactileSample
 
@@ -33,10 +36,8 @@ class TactileReadings:
         self._clock = clock or HOST_CLOCK
         self._stale_s = stale_ms / 1000.0
         self._lock = threading.Lock()
-        self._cond = threading.Condition(self._lock)
-        self._queue: collections.deque[TactileSample] = collections.deque()
-        self._queue_size = max(1, int(queue_size))
         self._stats = [StreamStats() for _ in range(self._n)]
+        self._queue = DropOldestQueue(max(1, int(queue_size)), on_drop=self._count_overflow)
         self._prev: list[TactileSample | None] = [None] * self._n
         self._seq = [0] * self._n
         self._rate_win = [collections.deque(maxlen=101) for _ in range(self._n)]
@@ -50,6 +51,28 @@ class TactileReadings:
         self._running = False
 
     # ------------------------------------------------------------------------------------ for subclasses
+    def _mark_started(self) -> None:
+        """The reader thread is about to run: `read()` waits for readings again."""
+        with self._lock:
+            self._reader_error = None
+            self._queue.reopen()
+            self._running = True
+
+    def _mark_stopped(self) -> None:
+        """The reader thread has stopped: a waiting `read()` takes what is queued, then raises."""
+        with self._lock:
+            self._running = False
+            self._queue.close()
+
+    def _reader_failed(self, error: BaseException) -> None:
+        """The reader thread died of `error`: a waiting `read()` takes what is queued, then raises it."""
+        with self._lock:
+            self._reader_error = error
+            self._queue.close()
+
+    def _count_overflow(self, dropped: TactileSample) -> None:
+        self._stats[dropped.sensor].overflowed += 1
+
     def _silence_message(self, timeout_s: float) -> str:
         return f"no XELA reading within {timeout_s:.1f} s"
 
@@ -61,7 +84,7 @@ class TactileReadings:
 
     def _deliver_locked(self, sensor: int, t_host: float, t_device_ms: float, xyz: np.ndarray,
                         missing: int = 0) -> TactileSample:
-        """Count and queue one complete (4, 4, 3) reading of `sensor` (call with self._cond held)."""
+        """Count and queue one complete (4, 4, 3) reading of `sensor` (call with self._lock held)."""
         prev = self._prev[sensor]
         st = self._stats[sensor]
         sample = TactileSample(t_host=t_host, t_device_ms=t_device_ms, seq=self._seq[sensor], sensor=sensor,
@@ -78,28 +101,23 @@ class TactileReadings:
         if self._bl_acc is not None and self._bl_window[0] <= sample.t_host <= self._bl_window[1]:
             self._bl_acc[sensor] += sample.xyz
             self._bl_cnt[sensor] += 1
-        if len(self._queue) >= self._queue_size:
-            old = self._queue.popleft()
-            self._stats[old.sensor].overflowed += 1
-        self._queue.append(sample)
-        self._cond.notify_all()
+        self._queue.put(sample)
         return sample
 
     # ------------------------------------------------------------------------------------------ consumers
     def read(self, timeout_s: float = 1.0) -> TactileSample:
         """Next complete reading of either sensor, oldest first; TactileError after `timeout_s` (wall)."""
-        deadline = time.monotonic() + max(0.0, timeout_s)
-        with self._cond:
-            while not self._queue:
+        with self._lock:
+            if not self._running and self._reader_error is None and not len(self._queue):
+                raise TactileError("XELA sensors are not started: call start() before read()")
+        sample = self._queue.get(timeout_s)
+        with self._lock:
+            if sample is None:
                 if self._reader_error is not None:
                     raise TactileError(self._reader_stopped_message(self._reader_error))
                 if not self._running:
                     raise TactileError("XELA sensors are not started: call start() before read()")
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise TactileError(self._silence_message(timeout_s))
-                self._cond.wait(remaining)
-            sample = self._queue.popleft()
+                raise TactileError(self._silence_message(timeout_s))
             if self._clock.now() - sample.t_host > self._stale_s:
                 self._stats[sample.sensor].stale += 1
         return sample

@@ -131,8 +131,7 @@ class XelaSensors(TactileReadings):
                 self._bus = None
             raise
         self._stop.clear()
-        self._reader_error = None
-        self._running = True
+        self._mark_started()
         self._thread = threading.Thread(target=self._run, name=f"xela-reader-{self.channel}", daemon=True)
         self._thread.start()
 
@@ -144,9 +143,7 @@ class XelaSensors(TactileReadings):
         if self._thread is not None:
             self._thread.join(timeout=_JOIN_S)
             self._thread = None
-        with self._cond:
-            self._running = False
-            self._cond.notify_all()
+        self._mark_stopped()
         if self._bus is not None:
             for can_id, data in self.layout.stop_frames():
                 try:
@@ -178,9 +175,7 @@ class XelaSensors(TactileReadings):
                 msg = bus.recv(timeout=0.05)
             except Exception as exc:        # the bus died under us: surface it to read()
                 if not self._stop.is_set():
-                    with self._cond:
-                        self._reader_error = exc
-                        self._cond.notify_all()
+                    self._reader_failed(exc)
                 return
             if msg is not None:
                 self._handle(msg)
@@ -188,7 +183,7 @@ class XelaSensors(TactileReadings):
     def _handle(self, msg: can.Message) -> None:
         """Classify one frame (error first), then assemble taxel frames into readings."""
         c = self.bus_counters
-        with self._cond:
+        with self._lock:
             c["frames"] += 1
             self._last_device_ms = msg.timestamp * 1000.0
             self._last_rx_wall = time.monotonic()

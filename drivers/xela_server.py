@@ -92,8 +92,7 @@ class XelaServerSensors(TactileReadings):
             raise TactileError(f"cannot reach the XELA server at {self.url} ({self._last_error}): start it "
                                f"(`xela_server -f xServ.ini --port 5000`) or fix [tactile] url")
         self._stop.clear()
-        self._reader_error = None
-        self._running = True
+        self._mark_started()
         self._t_new = self._clock.now()
         self._thread = threading.Thread(target=self._run, name="xela-server-reader", daemon=True)
         self._thread.start()
@@ -105,9 +104,7 @@ class XelaServerSensors(TactileReadings):
         if self._thread is not None:
             self._thread.join(timeout=self.connect_timeout_s + _JOIN_S)      # it may be inside a connect
             self._thread = None
-        with self._cond:
-            self._running = False
-            self._cond.notify_all()
+        self._mark_stopped()
         self._close()
 
     def __enter__(self) -> "XelaServerSensors":
@@ -164,7 +161,7 @@ class XelaServerSensors(TactileReadings):
     def _handle(self, text) -> None:
         now = self._clock.now()
         c = self.counters
-        with self._cond:
+        with self._lock:
             c["messages"] += 1
             try:
                 msg = json.loads(text)

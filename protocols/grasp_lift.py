@@ -11,8 +11,9 @@ checked against the [safety] workspace before it is commanded. Any exception on 
 or tactile failure, KeyboardInterrupt, a hook raising) stops the arm first, then the trial's `.partial`
 folder is marked INCOMPLETE (never committed) and the exception is re-raised.
 
-Hook frames are served from this thread while it polls (every 10 ms of rig time), so a slow monitor can
-delay our reaction, never the recording (see recorder.Subscription).
+Hook frames are served from this thread while it polls (every 10 ms of rig time), from a drop-oldest queue
+that listens to the recorder (HOOK_QUEUE_SIZE frames; what it drops is the sync report's `subscriber_drops`), so
+a slow monitor can delay our reaction, never the recording.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from typing import Callable
 
 import numpy as np
 
+from drivers.drop_oldest import DropOldestQueue
 from drivers.errors import ArmTimeout, DeviceError
 from drivers.types import RigDevices
 from protocols.evidence import compute_evidence
@@ -33,6 +35,7 @@ from protocols.trial_files import TrialWriter
 from protocols.widths import check_range
 
 POLL_S = 0.01
+HOOK_QUEUE_SIZE = 16            # recorded frames waiting for the hooks; older ones are dropped (and counted)
 PROTECTED_META_KEYS = ("object", "trial", "backend", "commanded_width_mm", "critical_width_mm", "label",
                        "label_source", "evidence", "valid_frames", "tactile_baseline", "sync", "devices",
                        "config", "started_at", "software_version", "flags", "format_version")
@@ -267,7 +270,8 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
 
         t.rec = Recorder(devices, cfg, writer)
         ctx.recorder = t.rec
-        t.sub = t.rec.subscribe(maxsize=16)
+        t.sub = DropOldestQueue(HOOK_QUEUE_SIZE)
+        t.rec.listen(t.sub.put)
         hooks.on_trial_start(ctx)
         t.rec.start("pre")
         t.phase("pre")
@@ -284,6 +288,7 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
         t.phase("hold")
         t.dwell(p["hold_s"])
         recording = t.rec.stop()
+        recording.sync["subscriber_drops"] = t.sub.dropped
         for item in t.sub.drain():          # the frames recorded since the last poll: seen, too late to act on
             hooks.on_frame(ctx, item.row)
         if recording.errors:

@@ -29,7 +29,7 @@ class ProtocolError(ValueError):
 
 @dataclass
 class TrialContext:
-    """What hooks see of the trial in progress. `recorder` is the live Recorder (subscribe to it for frames)."""
+    """What hooks see of the trial in progress. `recorder` is the live Recorder (listen to it for frames)."""
 
     object: str
     trial_label: str                 # "trial_003" or "calibration/attempt_02"

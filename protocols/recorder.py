@@ -3,8 +3,8 @@
 Threads, and why there are four:
 * camera thread: reads every colour frame (the camera is the clock: one row per frame), keeps a half-size
   grey copy for the evidence, hands the full frame to the writer queue and publishes a live row to the
-  subscribers (drop-oldest queues) and listeners (O(1) callbacks in this thread). It never waits on the arm,
-  the disk or a consumer.
+  listeners (O(1) callbacks in this thread; a consumer with a pace of its own listens with a
+  drivers.drop_oldest.DropOldestQueue's `put`). It never waits on the arm, the disk or a consumer.
 * tactile thread: reads every native-rate reading of both sensors (~100 Hz each) and keeps them all.
 * arm thread: polls arm + gripper state at `arm_poll_hz` (40 Hz) so a slow controller reply never delays a
   frame.
@@ -36,7 +36,6 @@ nobody was recording are not charged to the trial.
 """
 from __future__ import annotations
 
-import collections
 import queue
 import threading
 import time
@@ -59,50 +58,12 @@ MAX_CLOCK_SPREAD_S = 1.0       # host-minus-device lags spread wider: that devic
 
 @dataclass
 class LiveFrame:
-    """What a subscriber (the live monitor) gets per frame: the row, the frame, the latest readings."""
+    """What a listener (the live monitor, a hook's queue) gets per frame: the row, the frame, the latest
+    readings."""
 
     row: dict
     frame: ColorFrame
     tactile: list
-
-
-class Subscription:
-    """A bounded drop-oldest queue: a slow subscriber loses old frames, never stalls the recorder."""
-
-    def __init__(self, maxsize: int = 8):
-        self._q: collections.deque = collections.deque(maxlen=max(1, int(maxsize)))
-        self._cond = threading.Condition()
-        self.dropped = 0
-        self.closed = False
-
-    def put(self, item) -> None:
-        with self._cond:
-            if len(self._q) == self._q.maxlen:
-                self.dropped += 1
-            self._q.append(item)
-            self._cond.notify_all()
-
-    def get(self, timeout: float = 1.0):
-        """The oldest queued item, or None after `timeout` seconds of wall time (or once closed and empty)."""
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while not self._q:
-                left = deadline - time.monotonic()
-                if self.closed or left <= 0:
-                    return None
-                self._cond.wait(left)
-            return self._q.popleft()
-
-    def drain(self) -> list:
-        with self._cond:
-            items = list(self._q)
-            self._q.clear()
-            return items
-
-    def close(self) -> None:
-        with self._cond:
-            self.closed = True
-            self._cond.notify_all()
 
 
 @dataclass
@@ -121,7 +82,6 @@ class Recording:
     t_stop: float
     phase_times: list = field(default_factory=list)   # [(t, phase)]
     errors: list = field(default_factory=list)        # device errors seen by the threads (strings)
-    subscriber_drops: int = 0
 
 
 class Recorder:
@@ -156,7 +116,6 @@ class Recorder:
         self._arm: list[tuple[float, float, float]] = []      # (t, gripper_mm, z_mm)
         self._phases: list[tuple[float, str]] = []
         self._errors: list[str] = []
-        self._subs: list[Subscription] = []
         self._listeners: list = []
         self.listener_errors: list[str] = []
         self._duplicates = 0
@@ -174,19 +133,15 @@ class Recorder:
         self.started = False
 
     # ----------------------------------------------------------------------------------------- public API
-    def subscribe(self, maxsize: int = 8) -> Subscription:
-        sub = Subscription(maxsize)
-        with self._lock:
-            self._subs.append(sub)
-        return sub
-
     def listen(self, callback: Callable[["LiveFrame"], None]) -> Callable[[], None]:
         """Call `callback(LiveFrame)` in the camera thread for every new frame; returns the function that stops it.
 
-        For a consumer that only hands the frame on (O(1) and never waiting, e.g. a drop-oldest put), this saves
-        the thread and the hand-off per frame that `subscribe` costs (what that saves the live monitor:
-        docs/BENCHMARKS.md). A callback that raises is dropped and its error kept in `listener_errors` (and the
-        sync report); the recording carries on."""
+        The callback must be O(1) and never wait: it hands the frame on. A consumer that takes frames at its
+        own pace, in its own thread, listens with a drivers.drop_oldest.DropOldestQueue's `put` (a slow consumer
+        then loses old frames, counted in the queue, and never stalls the recorder); one that only hands the
+        frame to a worker saves that thread and hand-off (what it saves the live monitor: docs/BENCHMARKS.md). A
+        callback that raises is dropped and its error kept in `listener_errors` (and the sync report); the
+        recording carries on."""
         with self._lock:
             self._listeners.append(callback)
 
@@ -268,8 +223,6 @@ class Recorder:
             wt.join(timeout=self.join_timeout_s + 0.05 * self._write_q.qsize() + 10.0)
             writer_alive = wt.is_alive()
         self.started = False
-        for sub in self._subs:
-            sub.close()
         rec = self._assemble()
         stuck = [t.name for t in readers if t.is_alive()]
         if stuck:
@@ -367,19 +320,16 @@ class Recorder:
                 latest = list(self._latest_tac)
                 arm = self._arm[-1] if self._arm else (float("nan"),) * 3
                 phase = self._phase_at_locked(frame.t_host)
-                subs = list(self._subs)
                 listeners = list(self._listeners)
             if self.writer is not None:
                 self._write_q.put((index, frame.image))
             self.last_frame_t = frame.t_host
-            if subs or listeners:
+            if listeners:
                 row = {"frame": index, "t": frame.t_host, "cam_seq": frame.seq, "cam_t_device_ms": frame.t_device_ms,
                        "phase": phase, "gripper_mm": arm[1], "z_mm": arm[2], "pairing": "latest"}
                 for k, s in enumerate(latest):
                     row[f"tactile_age_ms_{k}"] = (frame.t_host - s.t_host) * 1000.0 if s is not None else float("nan")
                 item = LiveFrame(row=row, frame=frame, tactile=latest)
-                for sub in subs:
-                    sub.put(item)
                 self._tell_listeners(listeners, item)
 
     def _check_tactile_gaps(self, last_t: list, last_dev: list, now_t: float, now_dev: float) -> None:
@@ -542,7 +492,6 @@ class Recorder:
             window_s=self.t_stop - self.t_start, tactile_tail_ms=tail_ms, ended_silent=list(self._ended_silent),
             tactile_period_ms=1000.0 / max(float(self.devices.tactile.nominal_rate_hz), 1e-3))
         sync["tactile_stale"] = int(sum(now.minus(base).stale for now, base in zip(tac_now, self._tac_base or tac_now)))
-        sync["subscriber_drops"] = sum(s.dropped for s in self._subs)
         # Bus error frames and malformed frames the tactile driver counted per sensor during the trial (a CAN
         # error frame concerns every sensor, so it counts once for each).
         sync["tactile_errors"] = [int(now.minus(base).errors) for now, base in zip(tac_now, self._tac_base or tac_now)]
@@ -558,7 +507,7 @@ class Recorder:
         raw_xyz = np.array([np.asarray(s.xyz, dtype=np.uint16) for s in raw], dtype=np.uint16).reshape(-1, 4, 4, 3)
         return Recording(rows=rows, tactile=tactile, raw_t=raw_t, raw_sensor=raw_sensor, raw_seq=raw_seq,
                          raw_xyz=raw_xyz, gray=gray, sync=sync, t_start=self.t_start, t_stop=self.t_stop,
-                         phase_times=phases, errors=errors, subscriber_drops=sync["subscriber_drops"])
+                         phase_times=phases, errors=errors)
 
 
 def _tail_ms(samples: list, t_start: float, t_stop: float) -> float:

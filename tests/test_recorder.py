@@ -1,12 +1,13 @@
 """Recorder: one row per camera frame, nearest tactile pairing with exact ages, phases on the clock, drop
-counting, backlog discarded, a drop-oldest subscriber queue and frame listeners that never stall recording; sync
-report limits."""
+counting, backlog discarded, a drop-oldest queue listening to it and frame listeners that never stall
+recording; sync report limits."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from protocols.recorder import Recorder, Subscription
+from drivers.drop_oldest import DropOldestQueue
+from protocols.recorder import Recorder
 from protocols.sync_report import trial_report
 from tests.fakes import fast_config, make_rig
 
@@ -16,7 +17,9 @@ def _record(seconds=1.0, setup=None, mid=None, sub_size=None):
     cfg = fast_config()
     devices.clock.sleep(0.5)              # the devices stream (and buffer) before the trial starts
     rec = Recorder(devices, cfg)
-    sub = rec.subscribe(sub_size) if sub_size else None
+    sub = DropOldestQueue(sub_size) if sub_size else None
+    if sub is not None:
+        rec.listen(sub.put)
     if setup:
         setup(devices)
     rec.start()
@@ -74,7 +77,7 @@ def test_missing_taxels_are_counted():
     assert r.sync["taxel_missing_frac"] > 0.02 and r.sync["verdict"] == "out_of_limits"
 
 
-def test_a_subscriber_that_never_reads_loses_old_frames_not_the_recording():
+def test_a_queue_that_is_never_read_loses_old_frames_not_the_recording():
     r, _, sub = _record(1.0, sub_size=2)
     assert len(r.rows) >= 28 and r.sync["dropped"] == 0
     assert sub.dropped == len(r.rows) - 2
@@ -108,14 +111,6 @@ def test_listeners_get_every_frame_in_order_and_a_failing_one_is_dropped_not_the
     assert bad_calls == [0]                           # removed after its first failure
     assert len(r.sync["listener_errors"]) == 1 and "consumer bug" in r.sync["listener_errors"][0]
     assert len(late) <= 1
-
-
-def test_subscription_get_is_bounded():
-    sub = Subscription(3)
-    assert sub.get(timeout=0.01) is None
-    for i in range(5):
-        sub.put(i)
-    assert sub.dropped == 2 and sub.get(0.01) == 2
 
 
 def test_sync_report_verdict_reasons():

@@ -8,7 +8,7 @@ the live monitor's p(slip) and slip decision, which trial is running, and the vi
 Why it cannot slow the recording: it reaches the grasp through the hook interface (protocols/hooks.py) like
 the slip reflex does. At `on_trial_start` it listens to the trial's recorder (`Recorder.listen`): in the
 camera thread the listener only appends the recorder's live frame (references, no copy) to a bounded
-drop-oldest queue (protocols.recorder.Subscription) and returns. A sender thread of its own takes frames from
+drop-oldest queue (drivers.drop_oldest.DropOldestQueue) and returns. A sender thread of its own takes frames from
 that queue, JPEG-encodes the camera image only while a client subscribes to the camera, builds the messages
 and logs them to the server, which has its own bounded per-client backlog. A slow or absent viewer therefore
 costs queue drops, counted in `dropped` and shown on `/live_view/status`, never a recorded frame: the trial's
@@ -30,8 +30,8 @@ import cv2
 import foxglove
 import numpy as np
 
+from drivers.drop_oldest import DropOldestQueue
 from protocols.hooks import Hooks, TrialContext
-from protocols.recorder import Subscription
 from rig.errors import UserError
 from rig.exports.foxglove_messages import (AXES, SCHEMA_COMPRESSED_IMAGE, SCHEMA_MONITOR, SCHEMA_RAW_IMAGE,
                                            SCHEMA_STATE, SCHEMA_TACTILE_READING, SCHEMA_TRIAL, TOPIC_CAMERA,
@@ -103,7 +103,7 @@ class FoxgloveView(Hooks):
         self.port = int(port)
         self.name = name
         self.n_sensors = n_sensors
-        self.queue = Subscription(queue_size)
+        self.queue = DropOldestQueue(queue_size)
         self.frames_sent = 0                 # frames sent to at least one subscribed client
         self.records_sent = 0
         self.frames_idle = 0                 # frames while no client subscribed (not built, not drops)

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from drivers.drop_oldest import DropOldestQueue
 from rig.monitor.engine import FrameRecord, MonitorWorker, percentile
 
 BARS = " ▁▂▃▄▅▆▇█"
@@ -115,7 +116,9 @@ def run_live(devices, cfg: dict, worker: MonitorWorker, seconds: float | None, *
     rec = Recorder(devices, cfg, writer=None, keep_gray=False)
     ctx = TrialContext(object="live", trial_label="live", commanded_width_mm=0.0, backend=devices.backend)
     ctx.recorder = rec
-    vid_sub = rec.subscribe(maxsize=8) if video is not None else None
+    vid_sub = DropOldestQueue(8) if video is not None else None
+    if vid_sub is not None:
+        rec.listen(vid_sub.put)
     if video is not None:
         try:
             video.baseline = devices.tactile.baseline()
