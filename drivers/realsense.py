@@ -2,8 +2,9 @@
 
 Why it is built this way (REFERENCE.md section 2):
 
-* pyrealsense2 is imported lazily, so the rest of the rig (and the simulated camera's direct fallback) works
-  where the SDK has no wheel; a missing libusb is fixed by preloading libusb-package's copy.
+* pyrealsense2 is imported lazily (drivers/realsense_sdk.py), so the rest of the rig (and the simulated
+  camera's direct fallback) works where the SDK has no wheel; a missing libusb is fixed by preloading
+  libusb-package's copy.
 * `pipeline.start()` with no camera blocks for ~15 s, so `start()` enumerates devices first and raises
   NoDevice within `start_timeout_s` (2 s by default) of wall time.
 * The pipeline keeps only the newest frameset; frames go through a buffered `rs.frame_queue(N,
@@ -11,80 +12,26 @@ Why it is built this way (REFERENCE.md section 2):
   (to 640x480 RGB by default), stamps it on the rig clock and appends it to a bounded buffer (drop-oldest,
   counted in `stats.overflowed`). Frames the device sent but we never saw are counted in `stats.dropped` from
   frame-number gaps (drivers/frame_gaps.py); timestamps decide only for frames without a device counter (no
-  frame-counter metadata) or where the numbers reset, so timestamp jitter is never counted as a drop.
+  frame-counter metadata) or where the numbers reset, so timestamp jitter is never counted as a drop. That
+  counting, cutting and buffering is drivers/camera_stream.py, shared with the simulated camera's direct
+  backend.
 * `context` lets the simulated rig inject its `rs.software_device`, so this same code runs in every test;
   `playback` plays a recorded file (`config.enable_device_from_file`, at its recorded pace) through the same
   pipeline, queue and reader, so a session can be replayed without the camera.
 """
 from __future__ import annotations
 
-import ctypes
-import glob
-import os
 import threading
 import time
-from collections import deque
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from drivers.clock import HOST_CLOCK, MonotonicClock
+from drivers.camera_stream import CameraStream, stream_mode
+from drivers.clock import HOST_CLOCK
 from drivers.errors import CameraError, NoDevice
-from drivers.frame_gaps import GapCounter
+from drivers.realsense_sdk import COLOR_SENSOR_NAME, load_pyrealsense2, sdk_version
 from drivers.types import Clock, ColorFrame, DeviceInfo, StreamStats
-
-COLOR_SENSOR_NAME = "RGB Camera"
-_rs = None
-
-
-def load_pyrealsense2():
-    """Import pyrealsense2 once; on a missing libusb, preload libusb-package's library and retry."""
-    global _rs
-    if _rs is not None:
-        return _rs
-    try:
-        import pyrealsense2 as rs
-    except ImportError as exc:
-        if "libusb" not in str(exc):
-            raise CameraError(f"pyrealsense2 is not importable ({exc}); install it with `pip install "
-                              "pyrealsense2` (wheels exist for x86_64 Linux and Windows only)") from None
-        _preload_libusb(exc)
-        try:
-            import pyrealsense2 as rs
-        except ImportError as exc2:
-            raise CameraError(f"pyrealsense2 still fails after preloading libusb ({exc2}); install "
-                              "libusb-1.0-0 (apt) or libusb-package (pip)") from None
-    _rs = rs
-    return rs
-
-
-def _preload_libusb(original: ImportError) -> None:
-    try:
-        import libusb_package
-    except ImportError:
-        raise CameraError(f"pyrealsense2 needs libusb ({original}); run `apt-get install -y libusb-1.0-0` or "
-                          "`pip install libusb-package`") from None
-    candidates = []
-    get_path = getattr(libusb_package, "get_library_path", None)
-    if get_path is not None:
-        path = get_path()
-        if path:
-            candidates.append(str(path))
-    candidates += glob.glob(os.path.join(os.path.dirname(libusb_package.__file__), "libusb-1.0*.so*"))
-    for path in candidates:
-        try:
-            ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
-            return
-        except OSError:
-            continue
-    raise CameraError(f"pyrealsense2 needs libusb ({original}) and libusb-package holds no loadable "
-                      "libusb-1.0.so; run `apt-get install -y libusb-1.0-0`")
-
-
-def sdk_version() -> str:
-    rs = load_pyrealsense2()
-    return f"pyrealsense2 {getattr(rs, '__version__', '?')}"
 
 
 def _info(dev, field) -> str:
@@ -109,70 +56,6 @@ def list_cameras(context=None) -> list[DeviceInfo]:
     return out
 
 
-# ------------------------------------------------------------------------------------------ frame helpers
-
-
-def crop_resize(image: np.ndarray, crop: tuple[int, int, int, int] | None,
-                out_size: tuple[int, int]) -> np.ndarray:
-    """Crop (x, y, w, h) of the native image, then resize to out_size (w, h) with INTER_AREA. Always
-    returns a new contiguous array (the SDK's buffer is recycled once the frame is released)."""
-    if crop is not None:
-        x, y, w, h = crop
-        image = image[y:y + h, x:x + w]
-    if (image.shape[1], image.shape[0]) == tuple(out_size):
-        return np.ascontiguousarray(image).copy()
-    return cv2.resize(image, tuple(out_size), interpolation=cv2.INTER_AREA)
-
-
-class FrameBuffer:
-    """Bounded buffer between a reader thread and `read()`: drop-oldest on overflow, reads bounded in rig time.
-
-    A read times out after `timeout_s` of rig-clock time. With a simulated clock, the wait is also bounded in
-    wall time: if the clock stops advancing for `stall_s`, the read fails instead of hanging.
-    """
-
-    def __init__(self, maxlen: int, clock: Clock, stats: StreamStats, stall_s: float = 5.0):
-        self._buf: deque = deque()
-        self._maxlen = max(1, int(maxlen))
-        self._cond = threading.Condition()
-        self._clock = clock
-        self._stats = stats
-        self._stall_s = stall_s
-        self._real_time = isinstance(clock, MonotonicClock)
-
-    def push(self, item) -> None:
-        with self._cond:
-            if len(self._buf) >= self._maxlen:
-                self._buf.popleft()
-                self._stats.overflowed += 1
-            self._buf.append(item)
-            self._cond.notify_all()
-
-    def clear(self) -> None:
-        with self._cond:
-            self._buf.clear()
-
-    def __len__(self) -> int:
-        return len(self._buf)
-
-    def pop(self, timeout_s: float, what: str):
-        """Oldest item; raises CameraError(`what` ...) when none arrives within `timeout_s`."""
-        deadline = self._clock.now() + max(0.0, timeout_s)
-        last_t, last_wall = self._clock.now(), time.monotonic()
-        with self._cond:
-            while not self._buf:
-                now = self._clock.now()
-                if now >= deadline:
-                    raise CameraError(f"{what}: no frame within {timeout_s:.2f} s (camera unplugged, stalled or "
-                                      "not streaming; check the cable and `rig devices`)")
-                if now != last_t:
-                    last_t, last_wall = now, time.monotonic()
-                elif time.monotonic() - last_wall > self._stall_s:
-                    raise CameraError(f"{what}: the rig clock stopped at {now:.3f} s while waiting for a frame")
-                self._cond.wait(min(deadline - now, 0.05) if self._real_time else 0.002)
-            return self._buf.popleft()
-
-
 # ------------------------------------------------------------------------------------------------ driver
 
 
@@ -190,17 +73,14 @@ class RealSenseCamera:
                 raise CameraError(f"camera crop {tuple(crop)} does not fit in {width}x{height}; fix [camera] crop")
         self.serial = serial
         self.width, self.height, self.fps = int(width), int(height), int(fps)
-        self.crop = tuple(crop) if crop is not None else None
-        self.out_size = (int(out_size[0]), int(out_size[1]))
+        self.clock = clock or HOST_CLOCK
+        self._stream = CameraStream(self.fps, self.clock, crop, out_size, buffer_frames)
+        self.crop, self.out_size = self._stream.crop, self._stream.out_size
         self.queue_size = int(queue_size)
         self.exposure_us = int(exposure_us)
         self.start_timeout_s = float(start_timeout_s)
         self.playback = str(playback or "")
-        self.clock = clock or HOST_CLOCK
         self._context = context
-        self._stats = StreamStats()
-        self._gaps = GapCounter(self.fps, self._stats)
-        self._buffer = FrameBuffer(buffer_frames, self.clock, self._stats)
         self._pipeline = None
         self._queue = None
         self._thread: threading.Thread | None = None
@@ -209,13 +89,11 @@ class RealSenseCamera:
         self._device_info: dict = {}
         self.timestamp_domain = "unknown"
         self.frame_counter_metadata: bool | None = None     # None until the first frame
-        self.last_device_ms: float | None = None
-        self._recent_ts: deque = deque(maxlen=61)
 
     # ---------------------------------------------------------------------------------------- interface
     @property
     def stats(self) -> StreamStats:
-        return self._stats
+        return self._stream.stats
 
     @property
     def nominal_fps(self) -> float:
@@ -228,14 +106,16 @@ class RealSenseCamera:
 
     @property
     def mode(self) -> str:
-        return f"{self.width}x{self.height} rgb8 @{self.fps} -> {self.out_size[0]}x{self.out_size[1]}"
+        return stream_mode(self.width, self.height, self.fps, self.out_size)
+
+    @property
+    def last_device_ms(self) -> float | None:
+        """Device timestamp of the newest frame the reader thread handled (the simulated clock's probe)."""
+        return self._stream.last_device_ms
 
     def measured_fps(self) -> float | None:
-        """Frame rate over the last (up to) 60 frames, from device timestamps."""
-        ts = list(self._recent_ts)
-        if len(ts) < 2 or ts[-1] <= ts[0]:
-            return None
-        return (len(ts) - 1) * 1000.0 / (ts[-1] - ts[0])
+        """Frame rate over the last frames, from device timestamps."""
+        return self._stream.measured_fps()
 
     def start(self) -> None:
         if self._running:
@@ -268,7 +148,7 @@ class RealSenseCamera:
         self._start_reader(rs)
 
     def _start_reader(self, rs) -> None:
-        self._buffer.clear()
+        self._stream.clear()
         self._reader_error = None
         self._running = True
         self._thread = threading.Thread(target=self._reader, args=(rs,), name="realsense-reader", daemon=True)
@@ -299,12 +179,12 @@ class RealSenseCamera:
         self._start_reader(rs)
 
     def read(self, timeout_s: float = 1.0) -> ColorFrame:
-        if not self._running and not len(self._buffer):
+        if not self._running and not len(self._stream):
             raise CameraError("camera is not started (call start() first)")
         what = f"camera {self._device_info.get('serial', self.serial) or ''}".strip()
         if self._reader_error:
             what += f" (reader: {self._reader_error})"
-        return self._buffer.pop(timeout_s, what)
+        return self._stream.read(timeout_s, what)
 
     def stop(self) -> None:
         self._running = False
@@ -330,10 +210,7 @@ class RealSenseCamera:
                           address=d.get("address", ""), mode=self.mode, sdk=sdk,
                           extra={"crop": list(self.crop) if self.crop else None, "queue_size": self.queue_size,
                                  "exposure_us": self.exposure_us, "timestamp_domain": self.timestamp_domain,
-                                 "dropped_by_number": self._gaps.by_number, "dropped_by_time": self._gaps.by_time,
-                                 "dropped_time_fallback": self._gaps.counts.time_fallback,
-                                 "jitter_intervals": self._gaps.counts.jitter,
-                                 "frame_number_resets": self._gaps.counts.resets,
+                                 **self._stream.gap_counts(),
                                  "frame_counter_metadata": self.frame_counter_metadata,
                                  "measured_fps": self.measured_fps(), **d.get("options", {})})
 
@@ -390,6 +267,7 @@ class RealSenseCamera:
     def _reader(self, rs) -> None:
         queue = self._queue
         clock = self.clock
+        stream = self._stream
         counter_md = rs.frame_metadata_value.frame_counter
         while self._running:
             try:
@@ -411,18 +289,14 @@ class RealSenseCamera:
                 # otherwise it is librealsense's own count of what arrived and cannot show a loss.
                 counter = number if color.supports_frame_metadata(counter_md) else None
                 self.frame_counter_metadata = counter is not None
-                if not self._gaps.update(counter, ts):
-                    self.last_device_ms = ts
+                if not stream.admit(counter, ts):
                     continue
-                image = crop_resize(np.asanyarray(color.get_data()), self.crop, self.out_size)
+                image = stream.image(np.asanyarray(color.get_data()))
             except RuntimeError as exc:
-                self._stats.errors += 1
+                stream.stats.errors += 1
                 self._reader_error = str(exc)
                 continue
             finally:
                 color = frame = None
-            self._stats.received += 1
-            self._recent_ts.append(ts)
-            self._buffer.push(ColorFrame(t_host=t_host, t_device_ms=ts, seq=number, image=image,
-                                         timestamp_domain=self.timestamp_domain))
-            self.last_device_ms = ts
+            stream.deliver(ColorFrame(t_host=t_host, t_device_ms=ts, seq=number, image=image,
+                                      timestamp_domain=self.timestamp_domain))

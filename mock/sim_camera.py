@@ -9,7 +9,8 @@ swaps step and default); the driver selects the sensor by its name "RGB Camera".
 
 Where pyrealsense2 cannot be imported (no wheels for ARM or macOS), `SimCameraDirect` serves the same
 rendered frames through the drivers.types.ColorCamera interface directly and says so in describe();
-`make_sim_camera` picks the backend.
+`make_sim_camera` picks the backend. The direct backend counts, crops, buffers and reads its frames with the
+driver's own receiving half (drivers/camera_stream.py), so both backends hand out frames the same way.
 
 Fault injection (both backends): `drop_frames(n)` skips n frame numbers (a real gap the driver must count),
 `disconnect()` / `reconnect()` stop and resume the stream, `slow_frames(k)` delivers only every k-th frame
@@ -26,9 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.camera_stream import CameraStream, frame_rate, stream_mode
 from drivers.errors import CameraError
-from drivers.frame_gaps import GapCounter
-from drivers.realsense import FrameBuffer, RealSenseCamera, crop_resize, load_pyrealsense2
+from drivers.realsense import RealSenseCamera
+from drivers.realsense_sdk import COLOR_SENSOR_NAME, load_pyrealsense2
 from drivers.types import ColorCamera, ColorFrame, DeviceInfo, StreamStats
 from mock.render import CAMERA, CameraModel, render_eye_in_hand
 from mock.simclock import SimClock
@@ -94,10 +96,7 @@ class _SimSource:
     @property
     def achieved_fps(self) -> float | None:
         """Rate of the frames sent so far, in simulated time."""
-        if self.frames_sent < 2 or self.last_sent_ms is None or self.first_sent_ms is None:
-            return None
-        span = self.last_sent_ms - self.first_sent_ms
-        return (self.frames_sent - 1) * 1000.0 / span if span > 0 else None
+        return frame_rate(self.frames_sent, self.first_sent_ms, self.last_sent_ms)
 
     # ----------------------------------------------------------------------------------------- the task
     def _start_task(self) -> None:
@@ -157,7 +156,7 @@ class SimD455(_SimSource):
                              (rs.camera_info.physical_port, f"sim://{serial}"),
                              (rs.camera_info.usb_type_descriptor, "3.2")):
             self._device.register_info(field, value)
-        self._sensor = self._device.add_sensor("RGB Camera")
+        self._sensor = self._device.add_sensor(COLOR_SENSOR_NAME)
         stream = rs.video_stream()
         stream.type, stream.index, stream.uid = rs.stream.color, 0, 0
         stream.width, stream.height, stream.fps = self.width, self.height, self.fps
@@ -234,18 +233,18 @@ class SimCameraDirect(_SimSource):
                  out_size: tuple[int, int] = (640, 480), buffer_frames: int = 256,
                  model: CameraModel = CAMERA, reason: str = "pyrealsense2 not importable"):
         super().__init__(world, clock, width, height, fps, serial, firmware, seed, model)
-        self.crop = tuple(crop) if crop is not None else None
-        self.out_size = (int(out_size[0]), int(out_size[1]))
+        self._stream = CameraStream(self.fps, clock, crop, out_size, buffer_frames)
+        self.crop, self.out_size = self._stream.crop, self._stream.out_size
         self.reason = reason
-        self._stats = StreamStats()
-        self._gaps = GapCounter(self.fps, self._stats)
-        self._buffer = FrameBuffer(buffer_frames, clock, self._stats)
         self._running = False
-        self.last_device_ms: float | None = None
 
     @property
     def stats(self) -> StreamStats:
-        return self._stats
+        return self._stream.stats
+
+    @property
+    def last_device_ms(self) -> float | None:
+        return self._stream.last_device_ms
 
     @property
     def nominal_fps(self) -> float:
@@ -256,7 +255,7 @@ class SimCameraDirect(_SimSource):
         return self._running
 
     def start(self) -> None:
-        self._buffer.clear()
+        self._stream.clear()
         self._running = True
         self._start_task()
 
@@ -270,23 +269,20 @@ class SimCameraDirect(_SimSource):
     def read(self, timeout_s: float = 1.0) -> ColorFrame:
         if not self._running:
             raise CameraError("simulated camera is not started (call start() first)")
-        return self._buffer.pop(timeout_s, f"simulated camera {self.serial}")
+        return self._stream.read(timeout_s, f"simulated camera {self.serial}")
 
     def _emit(self, image: np.ndarray, number: int, ts_ms: float) -> None:
         t_host = self.clock.now()
-        if not self._gaps.update(number, ts_ms):
+        if not self._stream.admit(number, ts_ms):
             return
-        out = crop_resize(image, self.crop, self.out_size)
-        self._stats.received += 1
-        self._buffer.push(ColorFrame(t_host=t_host, t_device_ms=ts_ms, seq=number, image=out,
-                                     timestamp_domain="hardware_clock"))
-        self.last_device_ms = ts_ms
+        self._stream.deliver(ColorFrame(t_host=t_host, t_device_ms=ts_ms, seq=number,
+                                        image=self._stream.image(image), timestamp_domain="hardware_clock"))
 
     def describe(self) -> DeviceInfo:
         return DeviceInfo(kind="camera", model=f"{SIM_MODEL_NAME} (simulated)", serial=self.serial,
                           firmware=self.firmware, address="sim://direct",
-                          mode=(f"{self.width}x{self.height} rgb8 @{self.fps} -> {self.out_size[0]}x{self.out_size[1]}"
-                                " (simulated, direct: no pyrealsense2)"),
+                          mode=(stream_mode(self.width, self.height, self.fps, self.out_size)
+                                + " (simulated, direct: no pyrealsense2)"),
                           sdk="none", extra={"backend": "direct", "reason": self.reason,
                                              "crop": list(self.crop) if self.crop else None,
                                              "achieved_fps": self.achieved_fps})

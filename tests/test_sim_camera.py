@@ -90,13 +90,13 @@ def test_simulated_time_waits_for_a_slow_reader(world_clock):
     world, clock = world_clock
     sim = make_sim_camera(world, clock, queue_size=4)
     cam = sim.camera
-    original = cam._gaps.update
+    original = cam._stream.gaps.update
 
     def slow_update(number, ts):
         time.sleep(0.03)
         return original(number, ts)
 
-    cam._gaps.update = slow_update
+    cam._stream.gaps.update = slow_update
     try:
         cam.start()
         frames = [cam.read(2.0) for _ in range(40)]
