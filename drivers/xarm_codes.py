@@ -1,0 +1,120 @@
+"""What the xArm's numbers mean: the driver's typed errors, and the tables that turn the SDK's return codes, the
+controller's error codes and the gripper's error codes into words.
+
+Why a module of its own: every part of the driver (drivers/xarm_link.py turns codes into these errors, the
+motion and gripper parts raise them) and every caller that catches them (protocols, the application) needs them,
+and none of them needs the rest. The tables follow the xArm developer manual and the SDK's own code list
+(REFERENCE.md section 1).
+"""
+from __future__ import annotations
+
+from drivers.errors import ArmError
+
+class ArmNotConnected(ArmError):
+    """The command socket is closed (code -1): call reconnect()."""
+
+
+class ArmNotReady(ArmError):
+    """The controller refuses motion (state 4/5, motors off; codes 9, -2, -9): run enable()."""
+
+
+class ArmLimitError(ArmError):
+    """A target outside the safety workspace, the joint limits or the SDK's ranges (refused, nothing moved)."""
+
+
+class ArmControllerError(ArmError):
+    """The controller reports an error code (C<n>); the arm has stopped."""
+
+
+class ArmCollision(ArmControllerError):
+    """Controller error 31: a collision caused abnormal current."""
+
+
+class ArmEmergencyStop(ArmControllerError):
+    """Controller errors 1-3: an emergency stop button or input is active."""
+
+
+class GripperError(ArmError):
+    """The gripper reports a fault (code 102 and a gripper error code), or refused an opening."""
+
+
+class GripperCommError(GripperError, ArmControllerError):
+    """Controller errors 19/28: the end-module (tool RS485) link to the gripper failed."""
+
+
+class ArmJointLimit(ArmControllerError):
+    """Controller errors 23/35/38: a joint or the safety boundary reached its limit during a motion."""
+
+
+class ArmInterrupted(ArmError):
+    """A waited motion ended early because stop() was called (from another thread, e.g. a slip reflex)."""
+
+
+class ArmConfigError(ArmError):
+    """An option the SDK would misread (for example a hostname instead of an IPv4 address)."""
+
+
+API_CODES: dict[int, str] = {
+    -1: "not connected",
+    -2: "not ready (motors off or state not set)",
+    -3: "SDK exception (bad parameter?)",
+    -4: "command does not exist",
+    -6: "Cartesian limit",
+    -7: "joint limit",
+    -8: "out of range",
+    -9: "arm stopped (emergency stop or state 4)",
+    1: "the controller has an error",
+    2: "the controller has a warning",
+    3: "controller reply timeout",
+    4: "TCP reply length error",
+    5: "TCP reply sequence error",
+    6: "TCP protocol flag error",
+    7: "TCP reply does not match the command",
+    8: "socket send error",
+    9: "not ready to move",
+    10: "invalid result or execution failed",
+    11: "other error",
+    12: "parameter error",
+    51: "mode not correct",
+    100: "wait timeout",
+    101: "state check failed too often",
+    102: "end effector (gripper) fault",
+    103: "end effector not enabled",
+}
+
+CONTROLLER_ERRORS: dict[int, str] = {
+    1: "emergency stop button on the controller pressed",
+    2: "emergency IO of the control box triggered",
+    3: "emergency stop of the three-state switch pressed",
+    10: "servo motor error", 11: "servo motor 1 error", 12: "servo motor 2 error", 13: "servo motor 3 error",
+    14: "servo motor 4 error", 15: "servo motor 5 error", 16: "servo motor 6 error", 17: "servo motor 7 error",
+    18: "force-torque sensor communication error",
+    19: "end effector communication error",
+    21: "kinematic error (target not reachable)",
+    22: "self-collision",
+    23: "joint angle exceeds limit",
+    24: "speed exceeds limit",
+    25: "planning error",
+    26: "Linux RT error",
+    27: "command reply error",
+    28: "end module communication error",
+    30: "feedback speed exceeds limit",
+    31: "collision caused abnormal current",
+    35: "safety boundary limit",
+    38: "abnormal joint angle",
+}
+
+GRIPPER_ERRORS: dict[int, str] = {
+    9: "current detection error", 11: "current overlimit", 12: "speed overlimit",
+    14: "position command overlimit", 15: "EEPROM read/write error", 20: "driver IC hardware error",
+    21: "driver IC initialisation error", 23: "large motor position deviation",
+    25: "command over software limit", 26: "feedback position over software limit",
+    33: "drive overloaded", 34: "motor overload", 36: "driver type error",
+}
+
+def code_meaning(code: int) -> str:
+    return API_CODES.get(code, "unknown code")
+
+
+def controller_error_meaning(err: int) -> str:
+    return CONTROLLER_ERRORS.get(err, "see the xArm controller error table")

@@ -1,0 +1,314 @@
+"""The connection to the xArm controller, and what the SDK's answers mean: every SDK call goes through here.
+
+Why one place: the driver's promise that every public call returns or raises within a stated bound rests on
+three things that must hold for every call, whatever part of the driver makes it. (1) Deadlines: `bounded`
+opens a block whose SDK calls all end by its deadline, `sdk` runs one call on a worker thread and abandons it
+with ArmCommTimeout at the deadline (drivers/xarm_sdk.py), and no error path asks again after a timeout. (2)
+Return codes: `raise_for` turns every non-zero code into the ArmError subclass that names it
+(drivers/xarm_codes.py), reading controller errors fresh with get_err_warn_code() (the `error_code` property
+is up to 200 ms stale). (3) The connection's life: `connect` probes the controller before the SDK's own
+connect, restores the process-wide socket timeout the SDK changes, and reads the arm's own serial number;
+`abandon` drops it without waiting when a stop could not be confirmed, so that no abandoned SDK call can send a
+motion later. Deadlines of SDK calls run on the host's monotonic clock, where the SDK's own reply timeouts run.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import re
+import socket
+import threading
+import time
+from typing import Any, Callable
+
+from drivers.errors import ArmCommTimeout, ArmError, ArmTimeout, NoDevice
+from drivers.xarm_codes import (GRIPPER_ERRORS, ArmCollision, ArmControllerError, ArmEmergencyStop, ArmJointLimit,
+                                ArmLimitError, ArmNotConnected, ArmNotReady, GripperCommError, GripperError,
+                                code_meaning, controller_error_meaning)
+from drivers.xarm_sdk import SdkCalls, load_sdk, probe_controller, quiet_stdout, split_reply
+
+log = logging.getLogger("drivers.xarm")
+log.addHandler(logging.NullHandler())    # not Python's last-resort stderr: the application decides (rig -v)
+
+_IPV4 = re.compile(r"^(?:(?:25[0-5]|2[0-4][0-9]|[01]?[0-9][0-9]?)\.){3}(?:25[0-5]|2[0-4][0-9]|[01]?[0-9][0-9]?)$")
+
+
+def is_ipv4(address: str) -> bool:
+    return address == "localhost" or bool(_IPV4.match(address))
+
+
+class XArmLink:
+    """The SDK object (XArmAPI, or an object with the same methods: the in-process simulator), its connection,
+    and bounded, checked calls on it."""
+
+    def __init__(self, ip: str, *, report_type: str, check_joint_limit: bool, forbid_uds: bool,
+                 baud_checkset: bool, connect_timeout_s: float, command_timeout_s: float, api: Any = None):
+        self.ip = ip
+        self.report_type = report_type
+        self.check_joint_limit = check_joint_limit
+        self.forbid_uds = forbid_uds
+        self.baud_checkset = baud_checkset
+        self.connect_timeout_s = float(connect_timeout_s)
+        self.command_timeout_s = float(command_timeout_s)
+        self._api = api
+        # api=None: we build the real XArmAPI (probe its address first, bound every call on a worker thread);
+        # an api passed in is the in-process simulator, called directly (connect() still bounded).
+        self._owns_sdk = api is None
+        self._serial = ""
+        self._type_code = ""
+        self._dropped = False                 # True after an unconfirmed stop, until reconnect()
+        self.lock = threading.RLock()         # connect, enable and a motion's checks and command: one at a time
+        self._calls = SdkCalls(f"xarm-call-{ip}")
+        self._budget = threading.local()      # the deadline of the public call running in this thread
+
+    # ------------------------------------------------------------------------------- bounded SDK access
+    @contextlib.contextmanager
+    def bounded(self, seconds: float, fresh: bool = False):
+        """Every SDK call inside this block ends by now + seconds (or the enclosing block's earlier deadline,
+        unless `fresh`: the stop that ends a failed motion gets its own bound). Deadlines of SDK calls run on the
+        host's monotonic clock, where the SDK's own reply timeouts run (on hardware that is the rig clock; on
+        the simulated rig a network call takes wall time whatever the simulation speed); motion deadlines run
+        on the rig clock."""
+        outer = getattr(self._budget, "deadline", None)
+        deadline = time.monotonic() + seconds
+        if outer is not None and not fresh:
+            deadline = min(deadline, outer)
+        self._budget.deadline = deadline
+        try:
+            yield deadline
+        finally:
+            self._budget.deadline = outer
+
+    def sdk(self, what: str, fn: Callable, *args, **kwargs) -> Any:
+        """One SDK call, abandoned with ArmCommTimeout at min(now + command_timeout_s, the block's deadline)."""
+        outer = getattr(self._budget, "deadline", None)
+        if what == "connect" and outer is not None:
+            deadline = outer            # the SDK's connect is several exchanges: bounded by connect_timeout_s
+        else:
+            deadline = time.monotonic() + self.command_timeout_s
+            if outer is not None:
+                deadline = min(deadline, outer)
+        if not self._owns_sdk and what != "connect":
+            # The in-process simulator (mock.sim_xarm) answers at once and never blocks: called directly (a
+            # hand-off to a worker costs two thread switches, and the simulated physics holds the GIL).
+            return fn(*args, **kwargs)
+        job = self._calls.submit(fn, args, kwargs)
+        if not job.done.wait(max(deadline - time.monotonic(), 0.0)):
+            exc = ArmCommTimeout(f"xArm {what}: no reply from the controller at {self.ip} within "
+                                 f"{self.command_timeout_s:g} s: check the controller and the cable", code=3)
+            exc.pending = job.done              # set once the abandoned SDK call has returned
+            raise exc
+        if job.error is not None:
+            raise ArmError(f"xArm {what}: the SDK raised {type(job.error).__name__}: {job.error}") \
+                from job.error
+        return job.result
+
+    # ------------------------------------------------------------------------------------ connection
+    @property
+    def api(self) -> Any:
+        """The SDK object (XArmAPI or the simulator); None before connect()."""
+        return self._api
+
+    @property
+    def dropped(self) -> bool:
+        """True after abandon(), until reconnect()."""
+        return self._dropped
+
+    @property
+    def serial(self) -> str:
+        """The arm's serial number as get_robot_sn() read it at connect ('' if unread)."""
+        return self._serial
+
+    @property
+    def type_code(self) -> str:
+        """The SDK's `sn`: the type code the version string carries, shared by many arms."""
+        return self._type_code
+
+    @property
+    def connected(self) -> bool:
+        return self._api is not None and not self._dropped and bool(self._api.connected)
+
+    def _build_api(self) -> Any:
+        XArmAPI, _ = load_sdk()
+        with quiet_stdout():
+            # The pause and command-queue waits of the SDK have no deadline: off (we never pause, never queue).
+            return XArmAPI(self.ip, is_radian=False, do_not_open=True, report_type=self.report_type,
+                           check_joint_limit=self.check_joint_limit, forbid_uds=self.forbid_uds,
+                           baud_checkset=self.baud_checkset, check_is_pause=False, check_cmdnum_limit=False)
+
+    def connect(self) -> bool:
+        """Open the command and report sockets; NoDevice within connect_timeout_s when nothing answers. True when
+        a connection was opened now, False when it was open already."""
+        with self.lock:
+            if self._api is not None and self._api.connected:
+                return False
+            if self._owns_sdk:
+                # The SDK's import is local work, not a wait on the arm: done before the budget starts (beside a
+                # busy simulator it took seconds, and the connect then failed with a healthy controller).
+                load_sdk()
+            t0 = time.monotonic()       # a network bound: wall time at any simulation speed (see bounded)
+            if self._owns_sdk:
+                why = probe_controller(self.ip, self.connect_timeout_s)
+                if why:
+                    raise NoDevice(f"xArm at {self.ip} unreachable ({why}): check the cable and [arm] ip in the "
+                                   f"config (docs/HARDWARE.md, xArm network)")
+            if self._api is None:
+                self._api = self._build_api()
+            api = self._api
+            old_timeout = socket.getdefaulttimeout()
+            remaining = self.connect_timeout_s - (time.monotonic() - t0)
+            try:
+                with quiet_stdout(), self.bounded(max(remaining, 0.05), fresh=True):
+                    try:
+                        self.sdk("connect", api.connect)
+                        ok = bool(api.connected)
+                        why = "not connected"
+                    except ArmCommTimeout:
+                        ok, why = False, "no answer"
+                    except ArmError as exc:             # the SDK raises bare Exception('connect socket failed')
+                        ok, why = False, str(exc.__cause__ or exc)
+                    if not ok:
+                        self.drop_sdk_connection()
+                        self._calls.close()         # no thread of ours stays behind either
+                        self._calls = SdkCalls(f"xarm-call-{self.ip}")
+                        raise NoDevice(f"xArm at {self.ip} unreachable ({why}): check the cable and [arm] ip in "
+                                       f"the config (docs/HARDWARE.md, xArm network)")
+            finally:
+                socket.setdefaulttimeout(old_timeout)
+            with contextlib.suppress(Exception):
+                api.set_timeout(self.command_timeout_s)
+            self._serial = ""
+            self._type_code = str(getattr(api, "sn", "") or "")     # the version string's field, before the read
+            with contextlib.suppress(ArmError), quiet_stdout(), self.bounded(self.command_timeout_s, fresh=True):
+                code, sn = split_reply(self.sdk("get_robot_sn", api.get_robot_sn))
+                if code == 0 and sn:
+                    self._serial = str(sn)
+            log.info("connected to xArm at %s (%s, serial %s)", self.ip, getattr(api, "version", "?"),
+                     self._serial or "unread")
+            return True
+
+    def drop_sdk_connection(self, wait: bool = True) -> None:
+        """Disconnect the SDK (waiting at most 1 s, or not at all), ending its threads and any SDK loop that an
+        abandoned call still runs."""
+        api = self._api
+        if api is None:
+            return
+        if not wait:
+            self._calls.submit(api.disconnect)
+            return
+        with contextlib.suppress(ArmError), self.bounded(1.0, fresh=True):
+            self.sdk("disconnect", api.disconnect)
+
+    def abandon(self) -> None:
+        """Give the connection up without waiting (a stop that could not be confirmed, a motion call that would
+        not return): no abandoned SDK call can send a motion later, and every call refuses until reconnect()."""
+        self._dropped = True
+        self.drop_sdk_connection(wait=False)
+
+    def reconnect(self) -> bool:
+        """Drop the sockets and connect again (the SDK never reconnects the command socket by itself); True
+        when a connection was opened. The controller keeps its state: call enable() afterwards if it reported an
+        error."""
+        with self.lock:
+            self.drop_sdk_connection()
+            self._dropped = False
+            return self.connect()
+
+    def close(self) -> None:
+        """Stop any motion and disconnect, within 2 x command_timeout_s. Safe to call twice."""
+        with self.lock:
+            api = self._api
+            if api is None:
+                return
+            if api.connected and not self._dropped:
+                with contextlib.suppress(ArmError), self.bounded(self.command_timeout_s, fresh=True):
+                    if self.sdk("get_state", api.get_state) != (0, 4):
+                        self.sdk("set_state(4)", api.set_state, 4)
+            self.drop_sdk_connection()
+            self._calls.close()
+
+    # ---------------------------------------------------------------------------------------- errors
+    def require_api(self) -> Any:
+        if self._api is None:
+            raise ArmNotConnected(f"xArm at {self.ip} is not connected: call connect() first", code=-1)
+        if self._dropped:
+            raise ArmNotConnected(f"xArm at {self.ip}: the connection was dropped after a stop that could not be "
+                                  f"confirmed; make the arm safe, then reconnect() and enable()", code=-1)
+        return self._api
+
+    def fresh_errors(self) -> tuple[int, int]:
+        """(controller error, warning) read from the controller now; (0, 0) when unreadable."""
+        try:
+            code, value = split_reply(self.sdk("get_err_warn_code", self._api.get_err_warn_code))
+        except ArmError:
+            return 0, 0
+        if code == 0 and isinstance(value, (list, tuple)) and len(value) >= 2:
+            return int(value[0]), int(value[1])
+        return 0, 0
+
+    def controller_exception(self, err: int, what: str, code: int | None = None) -> ArmError:
+        meaning = controller_error_meaning(err)
+        if err == 31:
+            return ArmCollision(f"xArm collision (controller error C31: {meaning}) during {what}: the arm "
+                                f"stopped; clear the obstacle, then run enable()", code=code, controller_error=err)
+        if err in (19, 28):
+            return GripperCommError(f"xArm gripper link failed (controller error C{err}: {meaning}) during "
+                                    f"{what}: check the gripper cable and [arm] baud_checkset, then run enable()",
+                                    code=code, controller_error=err)
+        if err in (1, 2, 3):
+            return ArmEmergencyStop(f"xArm emergency stop (controller error C{err}: {meaning}) during {what}: "
+                                    f"release it, then run enable()", code=code, controller_error=err)
+        if err in (23, 35, 38):
+            return ArmJointLimit(f"xArm limit reached (controller error C{err}: {meaning}) during {what}: the arm "
+                                 f"stopped; move it back inside its range, then run enable()", code=code,
+                                 controller_error=err)
+        return ArmControllerError(f"xArm controller error C{err} ({meaning}) during {what}: the arm stopped; "
+                                  f"fix the cause, then run enable()", code=code, controller_error=err)
+
+    def gripper_exception(self, what: str, code: int | None = 102) -> ArmError:
+        gcode, gerr = -1, 0
+        with contextlib.suppress(ArmError):
+            gcode, gerr = split_reply(self.sdk("get_gripper_err_code", self._api.get_gripper_err_code))
+        err, _ = self.fresh_errors()
+        if err:
+            return self.controller_exception(err, what, code)
+        detail = f"gripper error G{gerr}: {GRIPPER_ERRORS.get(int(gerr or 0), 'unknown')}" if gcode == 0 and gerr \
+            else "gripper error code unreadable"
+        return GripperError(f"xArm gripper fault during {what} (code {code}: {code_meaning(code or 102)}; "
+                            f"{detail}): run enable() to clean and re-enable it", code=code)
+
+    def raise_for(self, code: int, what: str) -> None:
+        """Turn a non-zero SDK code into the matching ArmError (controller errors are read fresh, except after a
+        reply timeout: asking a controller that did not answer again would only double the wait)."""
+        if code == 0:
+            return
+        if code == -1 or not self._api.connected:
+            raise ArmNotConnected(f"xArm {what} failed: not connected (code -1): check the cable, then call "
+                                  f"reconnect()", code=-1)
+        if code == 3:
+            raise ArmCommTimeout(f"xArm {what}: the controller did not reply (code 3: {code_meaning(3)}) within "
+                                 f"{self.command_timeout_s:g} s: check the controller and the cable", code=3)
+        if code == 102 or code == 103:
+            raise self.gripper_exception(what, code)
+        err, _ = self.fresh_errors()
+        if err:
+            raise self.controller_exception(err, what, code)
+        if code == 100:
+            raise ArmTimeout(f"xArm {what} timed out (code 100): the arm has been stopped", code=code)
+        if code in (9, -2, -9):
+            raise ArmNotReady(f"xArm {what} refused (code {code}: {code_meaning(code)}): run enable()", code=code)
+        if code in (-6, -7, -8):
+            raise ArmLimitError(f"xArm {what} refused (code {code}: {code_meaning(code)}): choose a target "
+                                f"within the arm's limits", code=code)
+        raise ArmError(f"xArm {what} failed (code {code}: {code_meaning(code)})", code=code)
+
+    def call(self, what: str, fn: Callable, *args, **kwargs) -> Any:
+        """Call one SDK method (bounded); raise on a non-zero code; return the value part of the reply."""
+        self.require_api()
+        code, value = split_reply(self.sdk(what, fn, *args, **kwargs))
+        self.raise_for(code, what)
+        return value
+
+    def get_state(self) -> int:
+        """The controller's state now: 1 moving, 2 idle, 3 paused, 4 stopped, 5 configuration changed."""
+        return int(self.call("get_state", self._api.get_state))
