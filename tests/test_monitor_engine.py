@@ -10,12 +10,12 @@ import pytest
 import torch
 from torch import nn
 
+from rig.learning.tactile_encoding import encode_array
 from rig.models import build_model, model_spec
 from rig.models.backbones import build_backbone, imagenet_preprocess
 from rig.models.checkpoint import save_checkpoint
 from rig.monitor.streaming import MonitorError, MonitorParts, StreamingMonitor, TactileInput, load_run
-from rig.monitor.worker import DropOldestQueue, MonitorWorker, records_csv
-from rig.learning.tactile_encoding import encode_array
+from rig.monitor.worker import MonitorWorker, records_csv
 
 
 class TinyBackbone(nn.Module):
@@ -129,17 +129,6 @@ def test_decision_needs_confirm_consecutive_frames_at_threshold():
     assert out[0].p_slip is None and out[0].slip is None          # window of 2 not full yet
     assert [r.slip for r in out[1:]] == [False, False, True, False, False, True, False]
     assert out[2].p_slip == pytest.approx(0.6, abs=1e-5)
-
-
-def test_queue_drops_oldest_and_never_blocks():
-    q = DropOldestQueue(2)
-    for i in range(5):
-        q.put(i)
-    assert q.dropped == 3 and len(q) == 2
-    assert q.get(0.01) == 3 and q.get(0.01) == 4
-    t0 = time.monotonic()
-    assert q.get(0.05) is None
-    assert time.monotonic() - t0 < 1.0
 
 
 def test_worker_never_blocks_the_producer_and_counts_skipped_frames():
@@ -263,8 +252,8 @@ def test_load_run_reads_seq_len_threshold_and_backbone(tmp_path):
 
 
 def test_live_view_sparkline_and_status_lines():
-    from rig.monitor.worker import FrameRecord
     from rig.monitor.live_view import BARS, sparkline, status_lines
+    from rig.monitor.worker import FrameRecord
 
     assert sparkline([0.0, 1.0], 2) == BARS[0] + BARS[-1]
     assert sparkline([None, 0.5], 2)[0] == "·"

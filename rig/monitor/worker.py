@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from drivers.drop_oldest import DropOldestQueue
 from rig.errors import UserError
 from rig.learning.compute_device import DEFAULT_DEVICE, pick_device
 from rig.monitor.process import MonitorProcess
@@ -37,54 +38,6 @@ def open_monitor(source, isolation: str = "thread", **kwargs):
     if isolation == "process":
         return MonitorProcess(source, **kwargs)
     return StreamingMonitor(source, **kwargs)
-
-
-class DropOldestQueue:
-    """A bounded queue whose `put` never blocks: when full, the oldest item is discarded (and counted).
-
-    Why drop the oldest: the monitor should always work on the newest frame; a stale frame's decision is
-    worth less than a fresh one, and the producer (the recorder) must never wait for the consumer.
-    """
-
-    def __init__(self, maxsize: int = 2):
-        if maxsize < 1:
-            raise ValueError("queue size must be >= 1")
-        self._items: collections.deque = collections.deque()
-        self._maxsize = int(maxsize)
-        self._cond = threading.Condition()
-        self.dropped = 0
-        self.put_count = 0
-        self.closed = False
-
-    def put(self, item) -> None:
-        with self._cond:
-            if self.closed:
-                return
-            if len(self._items) >= self._maxsize:
-                self._items.popleft()
-                self.dropped += 1
-            self._items.append(item)
-            self.put_count += 1
-            self._cond.notify()
-
-    def get(self, timeout: float) -> object | None:
-        """The oldest item still queued, or None after `timeout` seconds (or once closed and empty)."""
-        deadline = time.monotonic() + max(0.0, timeout)
-        with self._cond:
-            while not self._items:
-                left = deadline - time.monotonic()
-                if self.closed or left <= 0:
-                    return None
-                self._cond.wait(left)
-            return self._items.popleft()
-
-    def close(self) -> None:
-        with self._cond:
-            self.closed = True
-            self._cond.notify_all()
-
-    def __len__(self) -> int:
-        return len(self._items)
 
 
 @dataclass(frozen=True)
@@ -137,7 +90,8 @@ def records_csv(records: list[FrameRecord]) -> str:
 
 
 class MonitorWorker:
-    """Runs a StreamingMonitor in its own thread, fed by a DropOldestQueue; never blocks the producer.
+    """Runs a StreamingMonitor in its own thread, fed by drivers.drop_oldest.DropOldestQueue; never blocks the
+    producer.
 
     `submit(index, t_capture, image, tactile)` is what acquisition calls per frame (O(1), no waiting). The
     worker logs a FrameRecord per processed frame and counts `skipped` frames (dropped by the queue, or never
