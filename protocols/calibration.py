@@ -25,7 +25,7 @@ from protocols.grasp_lift import run_grasp_lift
 from protocols.hooks import Hooks, NullHooks, Progress, ProtocolError
 from protocols.registry import ObjectInfo, set_calibration
 from protocols.session_lock import holding
-from protocols.trial_files import PARTIAL_SUFFIX
+from protocols.trial_files import PARTIAL_SUFFIX, SLIP, STABLE, label_name
 
 
 @dataclass
@@ -127,12 +127,12 @@ def _calibrate(devices, cfg, data_dir, object_info, hooks, judge, tolerance, max
                 if ev.get("label") is None:
                     raise ProtocolError(f"{label_txt}: the recording gave no evidence label "
                                         f"({ev.get('image_note') or ev.get('tactile_note')}); rerun with --judge ask")
-                stable = ev["label"] == 1
+                stable = ev["label"] == STABLE
                 source = "evidence"
             else:
                 stable = bool(ask({"object": object_info.name, "attempt": n, "width_mm": width, "evidence": ev}))
                 source = "operator"
-            return {"label": 1 if stable else 0, "label_source": source,
+            return {"label": STABLE if stable else SLIP, "label_source": source,
                     "calibration": {"attempt": n, "bracket_before": [round(b, 4) for b in bracket],
                                     "judge": judge, "tolerance": tolerance}}
 
@@ -141,14 +141,14 @@ def _calibrate(devices, cfg, data_dir, object_info, hooks, judge, tolerance, max
         res = run_grasp_lift(devices, cfg, object_info.name, object_info.width_mm, width, cal_dir / name,
                              label_txt, hooks, labeler=labeler, on_phase=on_phase,
                              extra_meta={"critical_width_mm": object_info.critical_width_mm})
-        stable = res.meta["label"] == 1
+        stable = res.meta["label"] == STABLE
         if bracket[0] < width < bracket[1]:
             bracket[0 if stable else 1] = width
-        history.append({"attempt": start_index + n, "width_mm": round(width, 4), "label": int(stable),
+        history.append({"attempt": start_index + n, "width_mm": round(width, 4), "label": res.meta["label"],
                         "path": str(res.path)})
         if progress:
             progress(Progress("trial_end", "calibrate", n, max_attempts, trial=label_txt, width_mm=width,
-                              message="stable" if stable else "slip"))
+                              message=label_name(res.meta["label"])))
         return stable
 
     try:

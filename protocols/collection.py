@@ -28,7 +28,8 @@ from protocols.hooks import Hooks, NullHooks, Progress, ProtocolError
 from protocols.registry import ObjectInfo
 from protocols.session_lock import holding
 from protocols.sync_report import session_report
-from protocols.trial_files import PARTIAL_SUFFIX, atomic_write_json, read_trial, trial_name
+from protocols.trial_files import (PARTIAL_SUFFIX, SLIP, STABLE, atomic_write_json, is_label,
+                                   label_name, labels_text, read_trial, trial_name)
 from protocols.widths import check_range, label_for, schedule, split_counts
 
 MANIFEST = "session.json"
@@ -69,8 +70,8 @@ def _labeler(width: float, critical: float):
         if ev is None:
             flags.append("no evidence label")
         elif ev != sched:
-            flags.append(f"evidence disagrees: schedule says {'stable' if sched else 'slip'}, evidence says "
-                         f"{'stable' if ev else 'slip'} ({meta['evidence'].get('label_cue')})")
+            flags.append(f"evidence disagrees: schedule says {label_name(sched)}, evidence says "
+                         f"{label_name(ev)} ({meta['evidence'].get('label_cue')})")
         return {"label": sched, "label_source": "width-schedule", "evidence_label": ev,
                 "critical_width_mm": critical, "flags": flags}
     return label
@@ -171,8 +172,8 @@ def read_manifest(path: Path) -> dict:
         names.add(trial)
         if isinstance(width, bool) or not isinstance(width, (int, float)) or not width > 0:
             raise ProtocolError(f"{at}.width_mm = {width!r}: expected an opening in mm (> 0); {fix}")
-        if label not in (0, 1) or isinstance(label, bool):
-            raise ProtocolError(f"{at}.label = {label!r}: expected 0 (slip) or 1 (stable); {fix}")
+        if not is_label(label):
+            raise ProtocolError(f"{at}.label = {label!r}: expected {labels_text()}; {fix}")
     for i, e in enumerate(plan):
         if e.get("requeue_of") is not None and e["requeue_of"] not in names:
             raise ProtocolError(f"{path}: plan[{i}].requeue_of = {e['requeue_of']!r} names no planned trial; {fix}")
@@ -303,7 +304,7 @@ def _collect(devices, cfg: dict, obj_dir: Path, session: Session, object_info: O
         new = session.maybe_requeue(entry, res.meta, max_requeues)
         session.save()
         if progress:
-            msg = ("stable" if res.meta["label"] == 1 else "slip") + (f", re-queued as {new['trial']}" if new else "")
+            msg = label_name(res.meta["label"]) + (f", re-queued as {new['trial']}" if new else "")
             progress(Progress("trial_end", "collect", i, len(session.plan), trial=entry["trial"],
                               width_mm=entry["width_mm"], message=msg))
         i += 1
@@ -339,8 +340,8 @@ def summarize(obj_dir: Path, plan: list[dict], cfg: dict) -> dict:
         "complete": len(done),
         "planned": len(plan),
         "usable": len(usable),
-        "labels": {"stable": sum(1 for r in usable if r["label"] == 1),
-                   "slip": sum(1 for r in usable if r["label"] == 0)},
+        "labels": {"stable": sum(1 for r in usable if r["label"] == STABLE),
+                   "slip": sum(1 for r in usable if r["label"] == SLIP)},
         "flagged": [r["trial"] for r in done if r["flags"]],
         "disagreements": [r["trial"] for r in done if any(f.startswith("evidence disagrees") for f in r["flags"])],
         "requeued": sorted(requeued_from),

@@ -36,6 +36,8 @@ import math
 import cv2
 import numpy as np
 
+from protocols.trial_files import LABEL_NAMES, LABELS, SLIP, STABLE
+
 MIN_MATCH_SCORE = 0.4
 PRESSURE_LOST_FRAC = 0.7
 MIN_CONTACT_COUNTS = 200.0       # total baseline-subtracted Z over a pad that counts as contact
@@ -266,7 +268,7 @@ def tactile_cue(tactile: np.ndarray, baseline: np.ndarray, phases: list[str]) ->
 def label_rule_text(ecfg: dict) -> str:
     return (f"image cue when reliable: slip iff displacement >= {ecfg['slip_displacement_mm']:g} mm; "
             f"else tactile: slip iff CoP shift >= {ecfg['tactile_shift_taxels']:g} taxels or pressure drop >= "
-            f"{PRESSURE_LOST_FRAC:.0%}; label 0 = slip, 1 = stable")
+            f"{PRESSURE_LOST_FRAC:.0%}; label " + ", ".join(f"{v} = {LABEL_NAMES[v]}" for v in LABELS))
 
 
 def compute_evidence(gray_frames: list[np.ndarray], phases: list[str], gripper_mm: list[float],
@@ -277,14 +279,14 @@ def compute_evidence(gray_frames: list[np.ndarray], phases: list[str], gripper_m
     tac = tactile_cue(tactile, baseline, phases)
     ev = {**img, **tac}
     disp = img["image_displacement_mm"]
-    image_label = None if disp is None else (0 if disp >= ecfg["slip_displacement_mm"] else 1)
+    image_label = None if disp is None else (SLIP if disp >= ecfg["slip_displacement_mm"] else STABLE)
     tactile_label = None
     if tac["tactile_cop_shift_taxels"] is not None:
         slip = (tac["tactile_cop_shift_taxels"] >= ecfg["tactile_shift_taxels"]
                 or tac["tactile_pressure_drop_frac"] >= PRESSURE_LOST_FRAC)
-        tactile_label = 0 if slip else 1
+        tactile_label = SLIP if slip else STABLE
     elif seg_has_lift(phases):
-        tactile_label = 0 if tac.get("tactile_note", "").startswith("no contact") else None
+        tactile_label = SLIP if tac.get("tactile_note", "").startswith("no contact") else None
     if img["image_reliable"] and image_label is not None:
         label, source = image_label, "image"
     elif tactile_label is not None:

@@ -49,6 +49,30 @@ FRAME_COLUMNS = ["frame", "t", "cam_seq", "cam_t_device_ms", "phase", "gripper_m
                  "tactile_age_ms_0", "tactile_age_ms_1"]
 JPEG_QUALITY = 95
 
+# The label of a grasp, wherever one is stored (meta "label" and "evidence.label", a session plan, a dataset
+# window): did the object stay between the fingers through the lift? Models are trained with these values as
+# their class indices, so SLIP is also the index of p(slip) in a model's output. Every other module imports them.
+SLIP = 0
+STABLE = 1
+LABELS = (SLIP, STABLE)
+LABEL_NAMES = {SLIP: "slip", STABLE: "stable"}
+
+
+def is_label(value) -> bool:
+    """A label as the format stores it: SLIP or STABLE, an int (a JSON true is not a label)."""
+    return _is_int(value) and value in LABELS
+
+
+def label_name(value) -> str:
+    """"slip" or "stable"; anything else (None, a damaged value) as written."""
+    return LABEL_NAMES.get(value, str(value))
+
+
+def labels_text(null: bool = False) -> str:
+    """The allowed labels for an error message: "0 (slip) or 1 (stable)" ("..., 1 (stable) or null")."""
+    named = [f"{v} ({LABEL_NAMES[v]})" for v in LABELS]
+    return ", ".join(named) + " or null" if null else ", ".join(named[:-1]) + " or " + named[-1]
+
 
 class TrialFormatError(ValueError):
     """A folder that is not a readable trial; the message names the file."""
@@ -491,8 +515,8 @@ def _check_meta_values(meta_path: Path, meta: dict) -> None:
     refused here, naming the key, instead of failing later inside a dataset build or a training run)."""
     fix = "restore the file or move the trial away"
     label = meta["label"]
-    if label is not None and not (_is_int(label) and label in (0, 1)):
-        raise TrialFormatError(f"{meta_path}: label = {label!r}: expected 0 (slip), 1 (stable) or null; {fix}")
+    if label is not None and not is_label(label):
+        raise TrialFormatError(f"{meta_path}: label = {label!r}: expected {labels_text(null=True)}; {fix}")
     vf = meta["valid_frames"]
     if not (isinstance(vf, list) and len(vf) == 2 and all(_is_int(v) for v in vf)):
         raise TrialFormatError(f"{meta_path}: valid_frames = {vf!r}: expected [first, last] frame indices; {fix}")
@@ -505,8 +529,9 @@ def _check_meta_values(meta_path: Path, meta: dict) -> None:
     if ev is not None and not isinstance(ev, dict):
         raise TrialFormatError(f"{meta_path}: evidence = {ev!r}: expected an object; {fix}")
     ev_label = (ev or {}).get("label")
-    if ev_label is not None and not (_is_int(ev_label) and ev_label in (0, 1)):
-        raise TrialFormatError(f"{meta_path}: evidence.label = {ev_label!r}: expected 0, 1 or null; {fix}")
+    if ev_label is not None and not is_label(ev_label):
+        raise TrialFormatError(f"{meta_path}: evidence.label = {ev_label!r}: expected {labels_text(null=True)}; "
+                               f"{fix}")
     flags = meta.get("flags")
     if flags is not None and not isinstance(flags, list):
         raise TrialFormatError(f"{meta_path}: flags = {flags!r}: expected a list; {fix}")

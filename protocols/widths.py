@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 from protocols.hooks import ProtocolError
+from protocols.trial_files import SLIP, STABLE
 
 DEFAULT_SPREAD_MM = 5.0
 CONTACT_MM = 0.5
@@ -87,8 +88,8 @@ def check_range(width_mm: float, max_opening_mm: float) -> float:
 
 
 def label_for(width_mm: float, critical_mm: float) -> int:
-    """The paper's rule: stable (1) iff the commanded opening is at most the critical width, else slip (0)."""
-    return 1 if width_mm <= critical_mm else 0
+    """The paper's rule: STABLE iff the commanded opening is at most the critical width, else SLIP."""
+    return STABLE if width_mm <= critical_mm else SLIP
 
 
 def split_counts(trials: int, cfg_trials: int, cfg_stable: int) -> tuple[int, int]:

@@ -7,6 +7,7 @@ import argparse
 from protocols.calibration import calibrate
 from protocols.hooks import combine
 from protocols.session_lock import SessionLock
+from protocols.trial_files import label_name
 from rig.app_hooks import rig_hooks
 from rig.commands.acquire_common import ProgressBar, arm_stopped_after, check_data_dir, resolve_object
 from rig.commands.common import add_rig_args, load_cfg_from_args, sim_speed_from_args
@@ -56,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         finally:
             bar.close()
     for h in result.history:
-        print(f"  attempt {h['attempt']:2d}  {h['width_mm']:7.3f} mm  {'stable' if h['label'] else 'slip'}")
+        print(f"  attempt {h['attempt']:2d}  {h['width_mm']:7.3f} mm  {label_name(h['label'])}")
     state = "converged" if result.converged else f"NOT converged in {result.attempts} attempts"
     print(f"{info.name}: critical width {result.critical_width_mm:.3f} mm, bracket "
           f"[{result.bracket[0]:.3f}, {result.bracket[1]:.3f}] mm ({state}); "

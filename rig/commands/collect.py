@@ -7,6 +7,7 @@ from protocols.collection import MANIFEST, check_resumable, plan_widths, read_ma
 from protocols.hooks import combine
 from protocols.registry import upsert_object
 from protocols.session_lock import SessionLock
+from protocols.trial_files import SLIP
 from protocols.widths import parse_widths
 from rig.app_hooks import rig_hooks
 from rig.commands.acquire_common import ProgressBar, arm_stopped_after, check_data_dir, resolve_object
@@ -104,7 +105,7 @@ def print_monitor_summary(summary: dict, obj_dir) -> None:
         extra = f", {mon.get('regrasps', 0)} regrasp(s)" if mon.get("regrasps") else ""
         failed = " (monitor failed)" if mon.get("failed") else ""
         print(f"    {r['trial']}: {decision}{delay}{extra}{failed}, skipped {mon.get('skipped', 0)} frames")
-        if r["label"] == 0 and grasp:
+        if r["label"] == SLIP and grasp:
             slipping += 1
             if grasp.get("object_lift_mm", 0.0) >= RESCUE_MM:
                 rescued += 1

@@ -34,8 +34,8 @@ import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
 import numpy as np  # noqa: E402
 
 from protocols.registry import load_registry  # noqa: E402
-from protocols.trial_files import Trial, list_trials  # noqa: E402
-from rig.exports.sheet import LABEL_NAMES, SheetError, inside_trial, render_sheet, save_figure  # noqa: E402
+from protocols.trial_files import LABEL_NAMES, SLIP, STABLE, Trial, label_name, list_trials  # noqa: E402
+from rig.exports.sheet import SheetError, inside_trial, render_sheet, save_figure  # noqa: E402
 
 STABLE_COLOR = "#238b45"
 SLIP_COLOR = "#cb181d"
@@ -76,7 +76,7 @@ def why_flagged(t: Trial) -> list[str]:
     reasons = list(t.meta.get("flags") or [])
     ev = t.evidence_label
     if ev is not None and ev != t.label and not any("evidence" in r for r in reasons):
-        reasons.append(f"evidence says {LABEL_NAMES.get(ev, ev)}, the schedule {LABEL_NAMES.get(t.label, t.label)}")
+        reasons.append(f"evidence says {label_name(ev)}, the schedule {label_name(t.label)}")
     return reasons
 
 
@@ -95,7 +95,7 @@ def calibration_brackets(attempts: list[Trial]) -> list[tuple[float, float] | No
             bracket = tuple(recorded) if recorded else None
         out.append(bracket)
         if bracket is not None and w is not None:
-            bracket = (w, bracket[1]) if a.label == 1 else (bracket[0], w)
+            bracket = (w, bracket[1]) if a.label == STABLE else (bracket[0], w)
     return out
 
 
@@ -114,7 +114,7 @@ def fig_calibration(g: ObjectTrials, info) -> plt.Figure:
             if br is not None:
                 ax.plot([k, k], br, color="#bdbdbd", lw=7, solid_capstyle="butt", zorder=1)
             if w is not None:
-                ax.plot(k, w, "o", ms=8, color=STABLE_COLOR if a.label == 1 else SLIP_COLOR, zorder=3)
+                ax.plot(k, w, "o", ms=8, color=STABLE_COLOR if a.label == STABLE else SLIP_COLOR, zorder=3)
         if bracket:
             ax.plot([end, end], bracket, color="#636363", lw=7, solid_capstyle="butt")
         if crit is not None:
@@ -164,14 +164,15 @@ def fig_labels(g: ObjectTrials, info) -> plt.Figure:
         w = t.meta.get("commanded_width_mm")
         if w is None:
             continue
-        ax1.plot(w, 1.1 if t.label == 1 else 0.1, "o", ms=8, mfc="none", mew=1.6,
-                 color=STABLE_COLOR if t.label == 1 else SLIP_COLOR)
+        ax1.plot(w, 1.1 if t.label == STABLE else 0.1, "o", ms=8, mfc="none", mew=1.6,
+                 color=STABLE_COLOR if t.label == STABLE else SLIP_COLOR)
         ev = t.evidence_label
         if ev is not None:
-            ax1.plot(w, 0.9 if ev == 1 else -0.1, "x", ms=7, mew=1.6, color=STABLE_COLOR if ev == 1 else SLIP_COLOR)
+            ax1.plot(w, 0.9 if ev == STABLE else -0.1, "x", ms=7, mew=1.6,
+                     color=STABLE_COLOR if ev == STABLE else SLIP_COLOR)
         disp = (t.meta.get("evidence") or {}).get("image_displacement_mm")
         if disp is not None:
-            ax2.plot(w, disp, "o", ms=6, color=STABLE_COLOR if t.label == 1 else SLIP_COLOR,
+            ax2.plot(w, disp, "o", ms=6, color=STABLE_COLOR if t.label == STABLE else SLIP_COLOR,
                      mec="black" if why_flagged(t) else "none")
         thresh = thresh or ((t.meta.get("config") or {}).get("evidence") or {}).get("slip_displacement_mm")
     for ax in (ax1, ax2):
@@ -180,7 +181,7 @@ def fig_labels(g: ObjectTrials, info) -> plt.Figure:
             if tol:
                 ax.axvspan(crit - tol, crit + tol, color="#08519c", alpha=0.08, lw=0)
         ax.grid(alpha=0.3)
-    ax1.set_yticks([0, 1], ["slip", "stable"])
+    ax1.set_yticks([SLIP, STABLE], [LABEL_NAMES[SLIP], LABEL_NAMES[STABLE]])
     ax1.set_ylim(-0.4, 1.4)
     ax1.plot([], [], "o", mfc="none", color="grey", label="label (width schedule)")
     ax1.plot([], [], "x", color="grey", label="evidence label")
@@ -293,8 +294,8 @@ def _trial_row(t: Trial, sync_src: str, sheet_src: str | None) -> str:
     ev = t.meta.get("evidence") or {}
     reasons = why_flagged(t)
     cells = [html.escape(trial_label(t)), _fmt(t.meta.get("commanded_width_mm"), ".2f"),
-             LABEL_NAMES.get(t.label, str(t.label)),
-             "–" if t.evidence_label is None else LABEL_NAMES.get(t.evidence_label, str(t.evidence_label)),
+             label_name(t.label),
+             "–" if t.evidence_label is None else label_name(t.evidence_label),
              _fmt(ev.get("image_displacement_mm"), ".1f"), _fmt(s.get("dropped")),
              _fmt(s.get("tactile_age_ms_p95"), ".1f"), html.escape(str(s.get("verdict", "–"))),
              html.escape("; ".join(reasons)) or "",

@@ -23,12 +23,11 @@ import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
 import numpy as np  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
-from protocols.trial_files import Trial  # noqa: E402
+from protocols.trial_files import Trial, label_name  # noqa: E402
 
 PHASE_COLORS = {"pre": "#d9d9d9", "close": "#9ecae1", "settle": "#c7e9c0", "lift": "#fdd0a2", "hold": "#dadaeb",
                 "live": "#eeeeee"}
 SENSOR_NAMES = ("left finger", "right finger")
-LABEL_NAMES = {0: "slip", 1: "stable"}
 DPI = 100
 
 
@@ -112,12 +111,12 @@ def _title(trial: Trial) -> str:
     c = m.get("critical_width_mm")
     if c is not None:
         parts.append(f"critical {c:.2f} mm")
-    parts.append(f"label {LABEL_NAMES.get(trial.label, trial.label)}"
+    parts.append(f"label {label_name(trial.label)}"
                  + (f" ({m['label_source']})" if m.get("label_source") else ""))
     ev = trial.evidence_label
     if ev is not None:
         disp = (m.get("evidence") or {}).get("image_displacement_mm")
-        parts.append(f"evidence {LABEL_NAMES.get(ev, ev)}" + (f", {disp:.1f} mm" if disp is not None else ""))
+        parts.append(f"evidence {label_name(ev)}" + (f", {disp:.1f} mm" if disp is not None else ""))
     verdict = (m.get("sync") or {}).get("verdict")
     if verdict:
         parts.append(f"sync {verdict}")

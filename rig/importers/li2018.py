@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from protocols.trial_files import TrialWriter, jpeg_size, trial_name
+from protocols.trial_files import SLIP, STABLE, TrialWriter, jpeg_size, trial_name
 from rig.errors import UserError
 
 BACKEND = "li2018"
@@ -35,7 +35,8 @@ FRAMES_BEFORE_MID = 5                 # the grasp's frames are mid - 5 .. mid + 
 NOMINAL_RATE_HZ = 30.0                # Li's files carry frame numbers, no timestamps: t in frames.csv is nominal
 STREAMS = {"external_img": "color", "gelsight_img": "tactile_color", "gelsight_lab_img": "tactile_lab"}
 REQUIRED_STREAMS = ("external_img", "gelsight_img")
-STATUS_LABEL = {"ok": 1, "success": 1, "fail": 0, "slip": 0}
+LABEL_COLUMN = {"1": STABLE, "0": SLIP}       # Li's label column, as our labels (the same convention)
+STATUS_LABEL = {"ok": STABLE, "success": STABLE, "fail": SLIP, "slip": SLIP}
 LABEL_SUFFIX = "_result.dat"
 FOLDER_SUFFIX = "_mm"
 
@@ -60,7 +61,7 @@ class LabelLine:
     raw: str
     width_mm: float
     status: str
-    label: int                       # 1 = stable, 0 = slip
+    label: int                       # protocols.trial_files.STABLE or SLIP
     first: int
     last: int
     mid: int
@@ -91,9 +92,9 @@ def parse_label_line(text: str, path: Path | str, lineno: int) -> LabelLine:
         raise Li2018Error(f"{where}: grasp width {width_s!r} is not a number (mm)") from None
     if not width > 0:
         raise Li2018Error(f"{where}: grasp width {width_s!r} must be positive (mm)")
-    if label_s not in ("0", "1"):
+    if label_s not in LABEL_COLUMN:
         raise Li2018Error(f"{where}: label {label_s!r} must be 1 (stable) or 0 (slip)")
-    label = int(label_s)
+    label = LABEL_COLUMN[label_s]
     status_l = status.lower()
     if status_l not in STATUS_LABEL:
         raise Li2018Error(f"{where}: status {status!r} is not one of {', '.join(STATUS_LABEL)}")
@@ -420,7 +421,7 @@ def import_li2018(src: Path | str, data: Path | str, *, enhanced: bool = True, k
             summary.imported.append(path)
             if progress:
                 progress(f"imported: {grasp.object} {grasp.line.folder}{grasp.line.session} -> {path}")
-        if grasp.line.label == 1:
+        if grasp.line.label == STABLE:
             summary.stable += 1
         else:
             summary.slip += 1

@@ -40,7 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from mock.catalog import load_catalog
-from protocols.trial_files import PARTIAL_SUFFIX, Trial, TrialFormatError, atomic_write_json, read_trial
+from protocols.trial_files import (LABEL_NAMES, PARTIAL_SUFFIX, SLIP, STABLE, Trial, TrialFormatError,
+                                   atomic_write_json, label_name, read_trial)
 from rig.errors import UserError
 from rig.learning import tactile_encoding
 
@@ -49,8 +50,6 @@ MANIFEST_FORMAT = "rig-dataset"
 MANIFEST_VERSION = 1
 SLIP_VISIBLE_MM = 1.0                 # image-track displacement at which a slip counts as shown (lead-in only)
 SPLITS = ("train", "val", "test")
-LABEL_NAMES = {0: "slip", 1: "stable"}
-SLIP_CLASS = 0                        # the label (and model output index) of a slip
 
 
 # ------------------------------------------------------------------------------------------ tactile kinds
@@ -349,7 +348,7 @@ def build_dataset(data_dir, out_dir, seq_len: int = 13, label: str = "schedule",
             skip(tr.path, *problem)
             continue
         starts = trial_windows(lo, hi, seq_len)
-        visible = slip_visible_frame(tr, slip_visible_mm) if lead_in and lab == 0 else None
+        visible = slip_visible_frame(tr, slip_visible_mm) if lead_in and lab == SLIP else None
         if visible is not None:
             starts = [st for st in starts if st + seq_len - 1 >= visible]
         if not starts:
@@ -503,14 +502,14 @@ class Dataset:
         for s in SPLITS:
             ws = self.windows(s)
             out["splits"][s] = {"objects": len(self.objects(s)), "trials": len(self.trials(s)),
-                                "windows": len(ws), "stable": sum(w["label"] == 1 for w in ws),
-                                "slip": sum(w["label"] == 0 for w in ws)}
+                                "windows": len(ws), "stable": sum(w["label"] == STABLE for w in ws),
+                                "slip": sum(w["label"] == SLIP for w in ws)}
         for key, group in (("objects", "object"), ("categories", "category")):
             acc = defaultdict(lambda: {"trials": 0, "stable": 0, "slip": 0, "splits": set()})
             for t in self.trials():
                 a = acc[t[group]]
                 a["trials"] += 1
-                a["stable" if t["label"] == 1 else "slip"] += 1
+                a[label_name(t["label"])] += 1
                 a["splits"].add(t["split"])
             out[key] = {k: {**v, "splits": sorted(v["splits"])} for k, v in sorted(acc.items())}
         return out

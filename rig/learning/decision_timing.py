@@ -19,7 +19,7 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-from protocols.trial_files import read_trial
+from protocols.trial_files import SLIP, STABLE, read_trial
 
 FPS = 30.0
 
@@ -73,7 +73,7 @@ def decision_timing(data_dir, trial_rows: list[dict], window_trials: list[str], 
         entry = {"trial": row["path"], "label": int(row["label"]), "first_window_end": ends[0] - first_valid,
                  "decision_frame": frame, "decision_lift_frame": None if frame is None else frame - first_valid,
                  "delay_from_onset_frames": None}
-        if row["label"] == 1:
+        if row["label"] == STABLE:
             in_lift = [p for e, p in wins if e >= first_valid]
             stable_windows += len(in_lift)
             stable_false_windows += sum(p >= threshold for p in in_lift)
@@ -83,8 +83,8 @@ def decision_timing(data_dir, trial_rows: list[dict], window_trials: list[str], 
             if entry["delay_from_onset_frames"] is not None:
                 delays.append(entry["delay_from_onset_frames"])
         per_trial.append(entry)
-    slipping = [e for e in per_trial if e["label"] == 0]
-    stable = [e for e in per_trial if e["label"] == 1]
+    slipping = [e for e in per_trial if e["label"] == SLIP]
+    stable = [e for e in per_trial if e["label"] == STABLE]
     return {
         "threshold": threshold, "confirm": confirm,
         "slip_trials": len(slipping), "missed_slips": sum(e["decision_frame"] is None for e in slipping),

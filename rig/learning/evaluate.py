@@ -10,10 +10,11 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
+from protocols.trial_files import LABEL_NAMES, LABELS, SLIP, STABLE
 from rig.errors import UserError
 from rig.learning.backbone_setup import load_backbone, prepare_features
 from rig.learning.compute_device import pick_device
-from rig.learning.datasets import SLIP_CLASS, SPLITS, Dataset, load_dataset, trial_frames, trial_windows
+from rig.learning.datasets import SPLITS, Dataset, load_dataset, trial_frames, trial_windows
 from rig.learning.decision_timing import decision_timing, format_timing
 from rig.learning.distributed import Dist
 from rig.learning.features import run_preprocess
@@ -21,7 +22,7 @@ from rig.learning.plots import plot_confusion
 from rig.learning.window_bank import WindowBank, predict
 from rig.models.checkpoint import CheckpointError, load_checkpoint
 
-CLASS_NAMES = ["slip", "stable"]
+CLASS_NAMES = [LABEL_NAMES[c] for c in LABELS]       # the confusion matrix's rows and columns, in label order
 # The paper's Table (CNN-MSTCN, visual + tactile, its own dataset), printed under a comparison for reference.
 PAPER = {"model": "cnn-mstcn (paper)", "accuracy": 0.9696, "precision": 0.9519, "recall": 0.9900, "f1": 0.9706}
 
@@ -46,7 +47,7 @@ def compute_metrics(y_true, y_pred) -> dict:
         rec = _ratio(tp, sum(cm[c]))
         per_class[name] = {"precision": prec, "recall": rec, "f1": _ratio(2 * prec * rec, prec + rec),
                            "support": sum(cm[c])}
-    pos = per_class["stable"]
+    pos = per_class[LABEL_NAMES[STABLE]]
     return {"n": len(y_true), "accuracy": _ratio(cm[0][0] + cm[1][1], len(y_true)),
             "precision": pos["precision"], "recall": pos["recall"], "f1": pos["f1"],
             "per_class": per_class, "confusion": cm, "confusion_labels": CLASS_NAMES}
@@ -148,7 +149,7 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
         timing_bank = bank.select(every_lift_window(ds).windows(split))
         timing_probs, _ = predict(model, timing_bank, ctx.device)
     timing = decision_timing(ds.data_dir, ds.trials(split), timing_bank.trials, timing_bank.starts,
-                             timing_probs[:, SLIP_CLASS].tolist(), ds.seq_len)
+                             timing_probs[:, SLIP].tolist(), ds.seq_len)
     m.update({"split": split, "dataset": str(Path(ds.root).resolve()), "loss": loss, "decision_timing": timing,
               "per_object": accuracy_by(bank.objects, y_true, y_pred),
               "per_category": accuracy_by(bank.categories, y_true, y_pred),

@@ -2,7 +2,10 @@
 
 Why over features, not frames: the image backbone is frozen (rig.models.backbones), so its features are
 computed once per frame (cached for training, once per new frame when streaming); SlipNet is the small trained
-part that sees a window of T frames and says slip (class 0) or stable (class 1) at the LAST step.
+part that sees a window of T frames and gives one logit per label at the LAST step. The model knows nothing of
+what the classes mean: output k is the class the training targets call k, and whoever reads p(slip) indexes it
+with the trial format's label (protocols.trial_files.SLIP), so the label contract has one home and rig/models
+stays free of protocols/.
 
 Per-frame embeddings (hidden = 64 wide):
 - visual: (B, T, Dv) backbone features -> dropout(0.5) -> Linear(Dv, 64) -> ReLU;
@@ -36,7 +39,6 @@ __all__ = ["ARCHS", "MODALITIES", "TACTILE_KINDS", "SPEC_DEFAULTS", "SlipNet"]
 ARCHS = ("cnn-mstcn", "cnn-tcn", "cnn-lstm")
 MODALITIES = ("visual", "tactile", "both")
 TACTILE_KINDS = ("array", "optical")
-SLIP, STABLE = 0, 1
 
 # Every constructor argument, with its default: the model spec (rig.models.model_spec) is exactly this dict.
 SPEC_DEFAULTS: dict = {

@@ -45,9 +45,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from protocols.trial_files import SLIP
 from rig.errors import UserError
 from rig.learning.compute_device import DEFAULT_DEVICE, pick_device
-from rig.learning.datasets import SLIP_CLASS
 from rig.learning.features import run_preprocess
 from rig.learning.tactile_encoding import encode_array
 from rig.models.backbones import bf16_supported, build_backbone, image_preprocess, resize_of
@@ -510,7 +510,7 @@ class StreamingMonitor:
     def p_slip_window(self, vis: torch.Tensor | None, tac: torch.Tensor | None) -> float:
         with torch.no_grad():
             logits = self._run_heads(vis, tac)
-        return float(torch.softmax(logits.float(), dim=1)[0, SLIP_CLASS])
+        return float(torch.softmax(logits.float(), dim=1)[0, SLIP])
 
     def push(self, image: np.ndarray | None, tactile_raw: np.ndarray | None) -> StepResult:
         """Add one frame (RGB uint8 image, raw (S_all, 4, 4, 3) counts) -> p(slip) and the decision."""
