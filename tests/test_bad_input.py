@@ -23,8 +23,7 @@ import torch
 import rig.build
 from rig.build import BuiltRig
 from rig.cli import main
-from rig.config import defaults, load_config
-from rig.config_limits import LIMITS
+from rig.config import defaults, limit_rows, load_config
 from rig.models import build_model
 from tests.conftest_learning import make_data, make_trial
 from tests.fakes import make_rig
@@ -168,7 +167,7 @@ def test_every_number_in_the_config_has_a_range_and_the_defaults_keep_to_them():
         return isinstance(v, (int, float)) and not isinstance(v, bool)
     numeric = {(s, k) for s, table in defaults().items() for k, v in table.items()
                if is_number(v) or (isinstance(v, list) and v and all(map(is_number, v)))}
-    limited = {(s, k) for s, table in LIMITS.items() for k in table}
+    limited = {(s, k) for s, k, allowed, _ in limit_rows() if allowed}
     assert numeric - limited == set()
     load_config()                       # the shipped defaults pass their own limits
 

@@ -1,7 +1,11 @@
+import tomllib
+
 import pytest
 
+from drivers.settings import CameraSettings, GripperSettings
 from mock.catalog import CATEGORIES, CatalogError, load_catalog
-from rig.config import ConfigError, load_config
+from protocols.settings import ProtocolSettings
+from rig.config import ConfigError, defaults, limit_rows, load_config, template_text
 
 
 def test_shipped_catalog_meets_the_spec():
@@ -64,3 +68,142 @@ def test_bad_config_is_one_clear_error(tmp_path, body, message):
 def test_missing_config_file_says_how_to_make_one(tmp_path):
     with pytest.raises(ConfigError, match="rig config init"):
         load_config(tmp_path / "nope.toml")
+
+
+def test_the_template_holds_every_key_with_its_default_and_a_comment():
+    """`rig config init` writes the sections' own declarations: the same keys in the same order, each with
+    its default, each with a comment saying what it is for."""
+    text = template_text()
+    assert tomllib.loads(text) == defaults()
+    keys = [(s, k) for s, k, _, _ in limit_rows()]
+    section, written = None, []
+    for line in text.splitlines():
+        if line.startswith("["):
+            section = line.strip("[]")
+        elif line and not line.startswith("#"):
+            key, rest = line.split(" = ", 1)
+            assert "   # " in rest or "  # " in rest, f"[{section}] {key} has no comment"
+            written.append((section, key))
+    assert written == keys
+
+
+def test_a_config_written_for_the_flat_template_still_loads(tmp_path):
+    """A user file made by `rig config init` before the sections were typed (every key, defaults as written
+    then, ints where floats are expected) loads to the same config."""
+    path = tmp_path / "old.toml"
+    path.write_text(OLD_TEMPLATE)
+    assert load_config(path) == defaults()
+
+
+def test_sections_check_themselves_when_made(tmp_path):
+    assert ProtocolSettings(lift_mm=25).lift_mm == 25.0 and isinstance(ProtocolSettings(lift_mm=25).lift_mm, float)
+    with pytest.raises(ConfigError, match=r"\[protocol\] lift_mm = -30 is out of range \(0 < lift_mm <= 100\)"):
+        ProtocolSettings(lift_mm=-30)
+    with pytest.raises(ConfigError, match=r"\[camera\] crop \[0, 0, 2000, 720\] does not fit in 1280x720"):
+        CameraSettings(crop=[0, 0, 2000, 720])
+    with pytest.raises(ConfigError, match="table_pos and table_mm must both increase"):
+        GripperSettings(table_pos=[850, 0])
+    with pytest.raises(ConfigError, match=r"\[camera\] fps = 0 is out of range"):
+        CameraSettings().replace(fps=0)
+    (tmp_path / "rig.toml").write_text("[tactile]\nid_table = ['a']\n")
+    with pytest.raises(ConfigError, match=r"rig.toml: \[tactile\] id_table = \['a'\]: expected a list of numbers"):
+        load_config(tmp_path / "rig.toml")
+
+
+# `rig config init` as it wrote the file before the config sections were dataclasses (kept verbatim: old user
+# files must keep loading).
+OLD_TEMPLATE = """\
+[arm]
+ip = "192.168.1.208"
+report_type = "rich"
+check_joint_limit = true
+forbid_uds = true
+baud_checkset = false
+connect_timeout_s = 5.0
+command_timeout_s = 3.0
+max_speed_mm_s = 250.0
+max_acc_mm_s2 = 2000.0
+
+[gripper]
+table_pos = [0, 850]
+table_mm = [0.0, 86.0]
+max_opening_mm = 77.0
+speed = 1500
+force_limit_n = 40.0
+timeout_s = 5.0
+
+[camera]
+serial = ""
+width = 1280
+height = 720
+fps = 30
+crop = [160, 0, 960, 720]
+out_width = 640
+out_height = 480
+queue_size = 64
+exposure_us = 0
+start_timeout_s = 2.0
+playback = ""
+
+[tactile]
+interface = "socketcan"
+channel = "can0"
+file = ""
+url = "ws://127.0.0.1:5000"
+server_sensors = ["1", "2"]
+bitrate = 1000000
+tty_baudrate = 3000000
+id_scheme = "uSPa44"
+id_table = []
+byte_order = "le"
+controller_ids = [1, 2]
+start_stop_frames = false
+rate_hz = 100
+stale_ms = 50
+baseline_s = 0.3
+
+[protocol]
+grasp_pose = [400, 0, 115, 180, 0, 0]
+approach_height_mm = 60.0
+lift_mm = 30
+move_speed_mm_s = 150.0
+move_acc_mm_s2 = 1000.0
+lift_speed_mm_s = 45.0
+lift_acc_mm_s2 = 200.0
+open_margin_mm = 8.0
+close_speed = 800
+settle_s = 0.6
+hold_s = 0.3
+pre_roll_s = 0.3
+trials = 20
+stable_trials = 10
+motion_margin_s = 3.0
+
+[recording]
+fps = 30.0
+valid_frames_min = 21
+max_dropped_frames = 0
+max_tactile_age_p95_ms = 10.0
+max_missing_taxel_frac = 0.02
+max_requeues = 2
+stream_loss_frames = 10
+
+[evidence]
+px_per_mm = 0.0
+gripper_axis_x = 0.0
+pad_rows = []
+slip_displacement_mm = 4.0
+tactile_shift_taxels = 0.8
+
+[safety]
+workspace_min = [150.0, -300.0, 60.0]
+workspace_max = [650.0, 300.0, 500.0]
+
+[sim]
+speed = 1.0
+seed = 0
+catalog = ""
+arm = "inprocess"
+tactile = "can"
+faults = []
+"""

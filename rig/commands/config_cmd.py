@@ -1,13 +1,12 @@
 """`rig config init FILE` writes the commented default config; `rig config show` prints the effective one;
-`rig config limits` lists what every key may hold (rig.config_limits)."""
+`rig config limits` lists what every key may hold (each section's declaration, rig.config)."""
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
 
-from rig.config import default_text, defaults, load_config
-from rig.config_limits import describe
+from rig.config import limit_rows, load_config, template_text
 from rig.errors import UserError
 
 
@@ -31,7 +30,7 @@ def _init(args: argparse.Namespace) -> int:
     if path.exists() and not args.force:
         raise UserError(f"{path} exists; pass --force to overwrite it")
     try:
-        path.write_text(default_text())
+        path.write_text(template_text())
     except OSError as exc:
         raise UserError(f"cannot write {path}: {exc.strerror}") from None
     print(f"wrote {path}")
@@ -44,8 +43,6 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def _limits(args: argparse.Namespace) -> int:
-    for section, table in defaults().items():
-        for key, default in table.items():
-            allowed = describe(section, key, f"{key}[i]" if isinstance(default, list) else key) or "-"
-            print(f"{f'[{section}] {key}':<36} {allowed:<44} default {json.dumps(default)}")
+    for section, key, allowed, default in limit_rows():
+        print(f"{f'[{section}] {key}':<36} {allowed or '-':<44} default {json.dumps(default)}")
     return 0

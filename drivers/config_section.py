@@ -1,0 +1,194 @@
+"""Typed config sections: each [section] of the rig config is a dataclass that checks itself when it is made.
+
+Why here, on the lowest floor: the drivers, the protocols and the application all read config sections, and
+each floor may import only downwards, so the one way to declare and check a key lives where all of them can
+reach it. A key is declared once, with `setting(default, doc, limit)`: its default, its comment in the
+template `rig config init` writes, and what it may hold. A lift of -30 mm, a camera queue of 0 frames or a
+tactile rate of 0 Hz all type-check, and each would drive the robot into the table, hang a reader or divide by
+zero far from the config; so every number has a range and every enumerated string its choices, checked in
+`__post_init__` before any device opens.
+
+Ranges use interval notation: "(0, 100]" is 0 < value <= 100, "[0, inf)" is value >= 0. A range on a list
+applies to every element. Keys that depend on each other (the gripper table, the crop inside the image) are
+checked by the section's own `check()`; keys that span sections (the grasp pose inside the safety workspace)
+by whoever holds both sections.
+
+A ConfigError from a section names the key ("[protocol] lift_mm = -30 is out of range (0 < lift_mm <= 100)");
+the loader puts the file in front.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+
+class ConfigError(ValueError):
+    """A config value that is not what its key may hold; the message names the key and what is allowed."""
+
+
+@dataclass(frozen=True)
+class Range:
+    """An interval of allowed numbers; an unbounded side is +-inf."""
+
+    lo: float
+    hi: float
+    lo_open: bool
+    hi_open: bool
+
+    @classmethod
+    def parse(cls, text: str) -> "Range":
+        """"(0, 100]" -> Range(0, 100, lo_open=True, hi_open=False)."""
+        text = text.strip()
+        lo, hi = (float(part) for part in text[1:-1].split(","))
+        return cls(lo, hi, text[0] == "(", text[-1] == ")")
+
+    def holds(self, value: float) -> bool:
+        if isinstance(value, float) and math.isnan(value):
+            return False
+        above = value > self.lo if self.lo_open else value >= self.lo
+        below = value < self.hi if self.hi_open else value <= self.hi
+        return above and below
+
+    def describe(self, name: str) -> str:
+        """The range as an inequality on `name`: "0 < lift_mm <= 100", "seed >= 0"."""
+        lo_op, hi_op = ("<" if self.lo_open else "<="), ("<" if self.hi_open else "<=")
+        if math.isinf(self.lo) and math.isinf(self.hi):
+            return f"{name} is any number"
+        if math.isinf(self.hi):
+            return f"{name} {'>' if self.lo_open else '>='} {_num(self.lo)}"
+        if math.isinf(self.lo):
+            return f"{name} {hi_op} {_num(self.hi)}"
+        return f"{_num(self.lo)} {lo_op} {name} {hi_op} {_num(self.hi)}"
+
+
+def _num(v: float) -> str:
+    return f"{v:g}" if abs(v) < 1e7 else str(int(v))
+
+
+def shown(value) -> str:
+    """A value as the user wrote it: -30 rather than -30.0."""
+    if isinstance(value, float) and value == int(value) and abs(value) < 1e15:
+        return str(int(value))
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(shown(v) for v in value) + "]"
+    return repr(value)
+
+
+def setting(default, doc: str = "", limit: str | tuple[str, ...] | None = None, length: int | None = None):
+    """One key of a section: its default, its comment in the template, and what it may hold: a range ("(0,
+    100]") for a number or every number of a list, or a tuple of choices for a string; `length` fixes the
+    length of a list (a pose, a box corner)."""
+    meta = {"doc": doc, "limit": Range.parse(limit) if isinstance(limit, str) else limit, "length": length}
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def default_of(f: dataclasses.Field):
+    return f.default_factory() if f.default is dataclasses.MISSING else f.default
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+class Section:
+    """Base of every config section: a frozen dataclass whose fields are `setting`s.
+
+    `NAME` is the section's TOML table name; `NOTE` the comment lines the template puts under its header.
+    Making one checks every key (type, then range or choices), then the section's own `check()`.
+    """
+
+    NAME: ClassVar[str] = ""
+    NOTE: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, self._typed(f, getattr(self, f.name)))
+            self._within(f, getattr(self, f.name))
+        self.check()
+
+    def check(self) -> None:
+        """Rules between this section's keys; raise ConfigError naming them."""
+
+    def fail(self, message: str):
+        raise ConfigError(f"[{self.NAME}] {message}")
+
+    def _typed(self, f: dataclasses.Field, value):
+        """`value` as the key's type (an int where a float is expected becomes a float), else ConfigError."""
+        default = default_of(f)
+        at = f"[{self.NAME}] {f.name} = {shown(value)}"
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"{at}: expected true or false")
+        elif isinstance(default, float):
+            if not _is_number(value):
+                raise ConfigError(f"{at}: expected a number")
+            value = float(value)
+        elif isinstance(default, int):
+            if not _is_number(value) or not isinstance(value, int):
+                raise ConfigError(f"{at}: expected an integer")
+        elif isinstance(default, str):
+            if not isinstance(value, str):
+                raise ConfigError(f"{at}: expected a string")
+        elif isinstance(default, list):
+            if not isinstance(value, (list, tuple)):
+                raise ConfigError(f"{at}: expected a list")
+            value = list(value)
+            numbers = isinstance(f.metadata["limit"], Range) or (default and all(map(_is_number, default)))
+            if numbers and not all(map(_is_number, value)):
+                raise ConfigError(f"{at}: expected a list of numbers")
+            length = f.metadata["length"]
+            if length is not None and len(value) != length:
+                raise ConfigError(f"{at}: expected {length} numbers, got {len(value)}")
+            if any(isinstance(d, float) for d in default):
+                value = [float(v) for v in value]
+        return value
+
+    def _within(self, f: dataclasses.Field, value) -> None:
+        spec = f.metadata["limit"]
+        if spec is None:
+            return
+        at = f"[{self.NAME}] {f.name} = {shown(value)}"
+        if isinstance(spec, tuple):
+            if value not in spec:
+                raise ConfigError(f"{at} is not {describe(f)}")
+            return
+        for v in (value if isinstance(value, list) else [value]):
+            if not spec.holds(v):
+                raise ConfigError(f"{at} is out of range ({describe(f)})")
+
+    @classmethod
+    def from_table(cls, table: dict):
+        """The section from its TOML table (keys left out keep their defaults); an unknown key is an error."""
+        if not isinstance(table, dict):
+            raise ConfigError(f"[{cls.NAME}] must be a table")
+        known = {f.name for f in dataclasses.fields(cls)}
+        for key in table:
+            if key not in known:
+                raise ConfigError(f"[{cls.NAME}]: unknown key '{key}'")
+        return cls(**table)
+
+    def replace(self, **changes):
+        """A copy with some keys changed, checked like a new section."""
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict:
+        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+def _plain(value):
+    return list(value) if isinstance(value, (list, tuple)) else value
+
+
+def describe(f: dataclasses.Field) -> str | None:
+    """What a key may hold: "0 < lift_mm <= 100", "0 <= controller_ids[i] <= 255", "one of: le, be", or None
+    for keys without a limit (names, addresses, paths, flags)."""
+    spec = f.metadata["limit"]
+    if spec is None:
+        return None
+    if isinstance(spec, tuple):
+        return "one of: " + ", ".join(spec)
+    return spec.describe(f"{f.name}[i]" if isinstance(default_of(f), list) else f.name)

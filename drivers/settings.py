@@ -1,0 +1,112 @@
+"""The devices' config sections ([arm], [gripper], [camera], [tactile]): each key's default, comment and limit,
+defined once here, beside the drivers that use them (drivers.config_section says how a section checks itself).
+
+The drivers' own constructor defaults come from these (RealSenseCamera and the simulated camera take their
+image size, rate and crop from CAMERA_DEFAULTS), so a default is never written twice.
+
+The hardware bounds come from the devices' documented limits (xArm 7: 1000 mm/s and 50000 mm/s^2 TCP, gripper
+speed 1-5000 and position -10..850; D455 colour: up to 90 fps; CAN: 1 Mbit/s, 29-bit IDs).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from drivers.config_section import Section, setting
+
+
+@dataclass(frozen=True)
+class ArmSettings(Section):
+    NAME = "arm"
+
+    ip: str = setting("192.168.1.208", 'controller address: "localhost" or a dotted IPv4 address (no hostnames)')
+    report_type: str = setting("rich", '"rich" (port 30002, 5 Hz) or "real" (30003, ~100 Hz)', ("rich", "real"))
+    check_joint_limit: bool = setting(True, "the SDK refuses targets outside the joint limits")
+    forbid_uds: bool = setting(True, "never let the SDK silently switch to a local Unix socket")
+    baud_checkset: bool = setting(False, "true lets the SDK change the tool RS485 baud (may soft-reboot the tool "
+                                         "board)")
+    connect_timeout_s: float = setting(5.0, "how long to try to reach the controller", "(0, 60]")
+    command_timeout_s: float = setting(3.0, "reply timeout of single commands", "(0, 60]")
+    max_speed_mm_s: float = setting(250.0, "no motion is ever commanded faster than this", "(0, 1000]")
+    max_acc_mm_s2: float = setting(2000.0, "no motion is ever commanded with a larger acceleration", "(0, 50000]")
+
+
+@dataclass(frozen=True)
+class GripperSettings(Section):
+    NAME = "gripper"
+    NOTE = "Calibration table SDK position -> finger opening (mm); linear interpolation between points."
+
+    table_pos: list[float] = setting([0, 850], "SDK gripper positions of the table's points", "[-10, 850]")
+    table_mm: list[float] = setting([0.0, 86.0], "the finger opening measured at each of them (mm)", "[0, 200]")
+    max_opening_mm: float = setting(77.0, "widest usable opening with the tactile pads fitted", "(0, 200]")
+    speed: int = setting(1500, "SDK gripper speed (1-5000)", "[1, 5000]")
+    force_limit_n: float = setting(40.0, "gripping force limit (the simulated rig uses it; the G1 has no force "
+                                         "setting)", "(0, 200]")
+    timeout_s: float = setting(5.0, "bound on any gripper motion", "(0, 120]")
+
+    def check(self) -> None:
+        pos, mm = self.table_pos, self.table_mm
+        if len(pos) != len(mm) or len(pos) < 2:
+            self.fail("table_pos and table_mm need the same number (>= 2) of points")
+        if any(b <= a for a, b in zip(pos, pos[1:])) or any(b <= a for a, b in zip(mm, mm[1:])):
+            self.fail("table_pos and table_mm must both increase")
+        if not 0 < self.max_opening_mm <= mm[-1]:
+            self.fail("max_opening_mm must be within the width table")
+
+
+@dataclass(frozen=True)
+class CameraSettings(Section):
+    NAME = "camera"
+
+    serial: str = setting("", "empty: the first RealSense found")
+    width: int = setting(1280, "native colour mode", "[1, 4096]")
+    height: int = setting(720, "native colour mode's height", "[1, 4096]")
+    fps: int = setting(30, "native colour mode's frame rate", "[1, 90]")
+    crop: list[int] = setting([160, 0, 960, 720], "x, y, w, h of the native image kept (4:3), then resized to out_*",
+                              "[0, 4096]", length=4)
+    out_width: int = setting(640, "the recorded image's width", "[1, 4096]")
+    out_height: int = setting(480, "the recorded image's height", "[1, 4096]")
+    queue_size: int = setting(64, "frames buffered between librealsense and our reader thread", "[1, 1024]")
+    exposure_us: int = setting(0, "0 = auto exposure; else a fixed exposure (auto_exposure_priority stays off)",
+                               "[0, 1000000]")
+    start_timeout_s: float = setting(2.0, "how long to look for the camera before giving up", "(0, 60]")
+    playback: str = setting("", "a recorded RealSense file (.bag, or .db3 from librealsense 2.58+) instead of the "
+                                "camera")
+
+    def check(self) -> None:
+        x, y, w, h = self.crop
+        if x < 0 or y < 0 or w <= 0 or h <= 0 or x + w > self.width or y + h > self.height:
+            self.fail(f"crop {self.crop} does not fit in {self.width}x{self.height}")
+
+    @property
+    def out_size(self) -> tuple[int, int]:
+        return self.out_width, self.out_height
+
+
+CAMERA_DEFAULTS = CameraSettings()
+
+
+@dataclass(frozen=True)
+class TactileSettings(Section):
+    NAME = "tactile"
+
+    interface: str = setting("socketcan", 'socketcan, slcan, pcan, virtual; "replay" (a capture file), '
+                                          '"xela_server"',
+                             ("socketcan", "slcan", "pcan", "virtual", "replay", "xela_server"))
+    channel: str = setting("can0", "the CAN interface (socketcan, virtual) or serial port (slcan, pcan)")
+    file: str = setting("", 'interface = "replay": the capture to play (rig tactile-record; any python-can log)')
+    url: str = setting("ws://127.0.0.1:5000", 'interface = "xela_server": XELA\'s WebSocket server')
+    server_sensors: list[str] = setting(["1", "2"], 'interface = "xela_server": the server\'s sensor keys, left '
+                                                    'finger then right')
+    bitrate: int = setting(1000000, "socketcan ignores it (set it with `ip link`)", "[10000, 1000000]")
+    tty_baudrate: int = setting(3000000, "slcan only", "[9600, 12000000]")
+    id_scheme: str = setting("uSPa44", "uSPa44, XR1944, XR1844 or table", ("uSPa44", "XR1944", "XR1844", "table"))
+    id_table: list[int] = setting([], 'with id_scheme = "table": 16 CAN IDs per sensor, taxel order, sensor by '
+                                      'sensor', "[0, 536870911]")
+    byte_order: str = setting("le", '"le": X, Y, Z little-endian uint16 in bytes 0-5; "be": big-endian in bytes 1-6',
+                              ("le", "be"))
+    controller_ids: list[int] = setting([1, 2], "sensor 0 = left finger, sensor 1 = right finger", "[0, 255]")
+    start_stop_frames: bool = setting(False, "old firmware only: never on a bus with uSPa44 controllers")
+    rate_hz: float = setting(100.0, "nominal reading rate per sensor", "(0, 1000]")
+    stale_ms: float = setting(50.0, "a reading older than this when paired with a frame counts as stale",
+                              "(0, 10000]")
+    baseline_s: float = setting(0.3, "how long to average the per-taxel baseline before contact", "(0, 60]")
