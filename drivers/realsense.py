@@ -31,6 +31,7 @@ from drivers.camera_stream import CameraStream, stream_mode
 from drivers.clock import HOST_CLOCK
 from drivers.errors import CameraError, NoDevice
 from drivers.realsense_sdk import COLOR_SENSOR_NAME, load_pyrealsense2, sdk_version
+from drivers.settings import CAMERA_DEFAULTS as CAM
 from drivers.types import Clock, ColorFrame, DeviceInfo, StreamStats
 
 
@@ -62,10 +63,11 @@ def list_cameras(context=None) -> list[DeviceInfo]:
 class RealSenseCamera:
     """The D455 colour stream as drivers.types.ColorCamera."""
 
-    def __init__(self, serial: str = "", width: int = 1280, height: int = 720, fps: int = 30,
-                 crop: tuple[int, int, int, int] | None = (160, 0, 960, 720),
-                 out_size: tuple[int, int] = (640, 480), queue_size: int = 64, exposure_us: int = 0,
-                 start_timeout_s: float = 2.0, context=None, clock: Clock | None = None,
+    def __init__(self, serial: str = CAM.serial, width: int = CAM.width, height: int = CAM.height,
+                 fps: int = CAM.fps, crop: tuple[int, int, int, int] | None = tuple(CAM.crop),
+                 out_size: tuple[int, int] = CAM.out_size, queue_size: int = CAM.queue_size,
+                 exposure_us: int = CAM.exposure_us, start_timeout_s: float = CAM.start_timeout_s,
+                 context=None, clock: Clock | None = None,
                  buffer_frames: int = 256, playback: str = ""):
         if crop is not None:
             x, y, w, h = crop

@@ -10,6 +10,7 @@ import uuid
 import can
 import numpy as np
 
+from drivers.settings import CAMERA_DEFAULTS as CAM
 from drivers.xela_layout import XelaLayout
 from mock.catalog import ObjectSpec
 from mock.render import render_eye_in_hand
@@ -58,7 +59,7 @@ class SimRig:
         """Build the renderer's per-resolution scene caches (about a second) before simulated time starts,
         so the first frame does not hold the clock while readers time out."""
         kw = self._camera_kwargs
-        render_eye_in_hand(self.world.snapshot(), kw.get("width", 1280), kw.get("height", 720),
+        render_eye_in_hand(self.world.snapshot(), kw.get("width", CAM.width), kw.get("height", CAM.height),
                            np.random.default_rng(0))
 
     def stop(self) -> None:

@@ -31,6 +31,7 @@ from drivers.camera_stream import CameraStream, frame_rate, stream_mode
 from drivers.errors import CameraError
 from drivers.realsense import RealSenseCamera
 from drivers.realsense_sdk import COLOR_SENSOR_NAME, load_pyrealsense2
+from drivers.settings import CAMERA_DEFAULTS as CAM
 from drivers.types import ColorCamera, ColorFrame, DeviceInfo, StreamStats
 from mock.render import CAMERA, CameraModel, render_eye_in_hand
 from mock.simclock import SimClock
@@ -144,7 +145,8 @@ class _SimSource:
 class SimD455(_SimSource):
     """A software D455 inside a fresh rs.context; pass `.context` to RealSenseCamera."""
 
-    def __init__(self, world: World, clock: SimClock, width: int = 1280, height: int = 720, fps: int = 30,
+    def __init__(self, world: World, clock: SimClock, width: int = CAM.width, height: int = CAM.height,
+                 fps: int = CAM.fps,
                  serial: str = "SIM-D455-0001", firmware: str = "5.16.0.1", seed: int = 0,
                  model: CameraModel = CAMERA):
         super().__init__(world, clock, width, height, fps, serial, firmware, seed, model)
@@ -227,10 +229,11 @@ class SimCameraDirect(_SimSource):
     """The simulated D455's frames through drivers.types.ColorCamera without pyrealsense2 (same render, crop,
     resize, numbering and timestamps; no SDK in between)."""
 
-    def __init__(self, world: World, clock: SimClock, width: int = 1280, height: int = 720, fps: int = 30,
+    def __init__(self, world: World, clock: SimClock, width: int = CAM.width, height: int = CAM.height,
+                 fps: int = CAM.fps,
                  serial: str = "SIM-D455-0001", firmware: str = "5.16.0.1", seed: int = 0,
-                 crop: tuple[int, int, int, int] | None = (160, 0, 960, 720),
-                 out_size: tuple[int, int] = (640, 480), buffer_frames: int = 256,
+                 crop: tuple[int, int, int, int] | None = tuple(CAM.crop),
+                 out_size: tuple[int, int] = CAM.out_size, buffer_frames: int = 256,
                  model: CameraModel = CAMERA, reason: str = "pyrealsense2 not importable"):
         super().__init__(world, clock, width, height, fps, serial, firmware, seed, model)
         self._stream = CameraStream(self.fps, clock, crop, out_size, buffer_frames)
@@ -303,11 +306,12 @@ class SimCamera:
         self.device.clock.remove_consumer(f"camera {self.device.serial}")
 
 
-def make_sim_camera(world: World, clock: SimClock, *, width: int = 1280, height: int = 720, fps: int = 30,
-                    crop: tuple[int, int, int, int] | None = (160, 0, 960, 720),
-                    out_size: tuple[int, int] = (640, 480), queue_size: int = 64,
+def make_sim_camera(world: World, clock: SimClock, *, width: int = CAM.width, height: int = CAM.height,
+                    fps: int = CAM.fps,
+                    crop: tuple[int, int, int, int] | None = tuple(CAM.crop),
+                    out_size: tuple[int, int] = CAM.out_size, queue_size: int = CAM.queue_size,
                     serial: str = "SIM-D455-0001", firmware: str = "5.16.0.1", seed: int = 0,
-                    exposure_us: int = 0, backend: str = "auto") -> SimCamera:
+                    exposure_us: int = CAM.exposure_us, backend: str = "auto") -> SimCamera:
     """The simulated D455 behind the real driver when pyrealsense2 imports (backend "realsense"), else the
     direct camera (backend "direct"). `backend="auto"` picks; the others force one (a forced "realsense"
     raises CameraError without the SDK)."""
