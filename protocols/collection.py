@@ -248,7 +248,7 @@ def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: Object
                             f"{Path(data_dir) / 'objects.toml'}: run `rig calibrate-critical-width --object "
                             f"{object_info.name}` first")
     hooks = hooks or NullHooks()
-    seed = int(cfg["sim"]["seed"] if seed is None else seed)
+    seed = int(cfg["protocol"]["trial_order_seed"] if seed is None else seed)
     planned, source = plan_widths(cfg, object_info, trials, widths)
     obj_dir = Path(data_dir) / object_info.name
     with holding(obj_dir):                  # one writer per object, released by the kernel on any death

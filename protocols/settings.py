@@ -33,6 +33,8 @@ class ProtocolSettings(Section):
                                 "[0, 60]")
     trials: int = setting(20, "grasps per object in `rig collect`", "[1, 10000]")
     stable_trials: int = setting(10, "of `trials`, how many at widths below the critical width", "[0, 10000]")
+    trial_order_seed: int = setting(0, "shuffles the planned widths into the trial order (kept in session.json, "
+                                       "so --resume finds the same plan)", "[0, 9223372036854775807]")
     motion_margin_s: float = setting(3.0, "every wait is bounded by the expected duration plus this", "(0, 60]")
 
     def check(self) -> None:

@@ -100,3 +100,11 @@ def test_clear_errors_for_missing_critical_width_and_bad_widths(tmp_path):
     with pytest.raises(ValueError, match="out of range"):
         run_collection(devices, cfg, tmp_path, INFO, widths=[45.0, 99.0])
     assert not (tmp_path / "box").exists() and devices.arm.calls == []
+
+
+def test_the_trial_order_comes_from_its_own_key_not_the_simulator_seed(tmp_path):
+    devices, _ = make_rig(width_mm=60.0, critical_mm=50.0)
+    cfg = fast_config(protocol__trial_order_seed=7, sim__seed=3)
+    run_collection(devices, cfg, tmp_path, INFO, widths=[45.0])
+    session = json.loads((tmp_path / "box" / "session.json").read_text())
+    assert session["seed"] == 7
