@@ -27,6 +27,7 @@ from protocols.grasp_lift import run_grasp_lift
 from protocols.hooks import Hooks, NullHooks, Progress, ProtocolError
 from protocols.registry import ObjectInfo
 from protocols.session_lock import holding
+from protocols.settings import RecordingSettings
 from protocols.sync_report import session_report
 from protocols.trial_files import (PARTIAL_SUFFIX, SLIP, STABLE, atomic_write_json, is_label,
                                    label_name, labels_text, read_trial, trial_name)
@@ -346,5 +347,5 @@ def summarize(obj_dir: Path, plan: list[dict], cfg: dict) -> dict:
         "disagreements": [r["trial"] for r in done if any(f.startswith("evidence disagrees") for f in r["flags"])],
         "requeued": sorted(requeued_from),
         "missing": [r["trial"] for r in rows if r["status"] == "missing"],
-        "sync": session_report(reports, cfg["recording"]),
+        "sync": session_report(reports, RecordingSettings.from_table(cfg["recording"])),
     }

@@ -36,6 +36,7 @@ import math
 import cv2
 import numpy as np
 
+from protocols.settings import EvidenceSettings
 from protocols.trial_files import LABEL_NAMES, LABELS, SLIP, STABLE
 
 MIN_MATCH_SCORE = 0.4
@@ -265,24 +266,25 @@ def tactile_cue(tactile: np.ndarray, baseline: np.ndarray, phases: list[str]) ->
 
 
 # ----------------------------------------------------------------------------------------------------- rule
-def label_rule_text(ecfg: dict) -> str:
-    return (f"image cue when reliable: slip iff displacement >= {ecfg['slip_displacement_mm']:g} mm; "
-            f"else tactile: slip iff CoP shift >= {ecfg['tactile_shift_taxels']:g} taxels or pressure drop >= "
+def label_rule_text(ecfg: EvidenceSettings) -> str:
+    return (f"image cue when reliable: slip iff displacement >= {ecfg.slip_displacement_mm:g} mm; "
+            f"else tactile: slip iff CoP shift >= {ecfg.tactile_shift_taxels:g} taxels or pressure drop >= "
             f"{PRESSURE_LOST_FRAC:.0%}; label " + ", ".join(f"{v} = {LABEL_NAMES[v]}" for v in LABELS))
 
 
 def compute_evidence(gray_frames: list[np.ndarray], phases: list[str], gripper_mm: list[float],
-                     tactile: np.ndarray, baseline: np.ndarray, ecfg: dict, image_scale: float = 1.0) -> dict:
+                     tactile: np.ndarray, baseline: np.ndarray, ecfg: EvidenceSettings,
+                     image_scale: float = 1.0) -> dict:
     """Evidence dict for meta.json: the cues, their sub-labels, the combined label and the rule used."""
-    img = image_cue(gray_frames, phases, gripper_mm, ecfg["px_per_mm"], image_scale,
-                    ecfg.get("pad_rows") or None, ecfg.get("gripper_axis_x", 0.0))
+    img = image_cue(gray_frames, phases, gripper_mm, ecfg.px_per_mm, image_scale, ecfg.pad_rows or None,
+                    ecfg.gripper_axis_x)
     tac = tactile_cue(tactile, baseline, phases)
     ev = {**img, **tac}
     disp = img["image_displacement_mm"]
-    image_label = None if disp is None else (SLIP if disp >= ecfg["slip_displacement_mm"] else STABLE)
+    image_label = None if disp is None else (SLIP if disp >= ecfg.slip_displacement_mm else STABLE)
     tactile_label = None
     if tac["tactile_cop_shift_taxels"] is not None:
-        slip = (tac["tactile_cop_shift_taxels"] >= ecfg["tactile_shift_taxels"]
+        slip = (tac["tactile_cop_shift_taxels"] >= ecfg.tactile_shift_taxels
                 or tac["tactile_pressure_drop_frac"] >= PRESSURE_LOST_FRAC)
         tactile_label = SLIP if slip else STABLE
     elif seg_has_lift(phases):

@@ -31,6 +31,7 @@ from drivers.types import RigDevices
 from protocols.evidence import compute_evidence
 from protocols.hooks import Hooks, NullHooks, ProtocolError, TrialContext
 from protocols.recorder import GRAY_SCALE, Recorder, Recording
+from protocols.settings import EvidenceSettings, RecordingSettings
 from protocols.trial_files import TrialWriter
 from protocols.widths import check_range
 
@@ -268,7 +269,7 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
         baseline = devices.tactile.record_baseline(cfg["tactile"]["baseline_s"])
         z_grasp = arm.pose()[2]
 
-        t.rec = Recorder(devices, cfg, writer)
+        t.rec = Recorder(devices, RecordingSettings.from_table(cfg["recording"]), writer)
         ctx.recorder = t.rec
         t.sub = DropOldestQueue(HOOK_QUEUE_SIZE)
         t.rec.listen(t.sub.put)
@@ -308,7 +309,7 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
         t.phase("evidence")
         evidence = compute_evidence(recording.gray, [r["phase"] for r in recording.rows],
                                     [r["gripper_mm"] for r in recording.rows], recording.tactile, baseline,
-                                    cfg["evidence"], image_scale=GRAY_SCALE)
+                                    EvidenceSettings.from_table(cfg["evidence"]), image_scale=GRAY_SCALE)
         vf, enough = valid_frame_range([r["phase"] for r in recording.rows], cfg["recording"]["valid_frames_min"])
         extra = hooks.on_trial_end(ctx) or {}
         flags: list[str] = []

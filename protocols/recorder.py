@@ -47,6 +47,7 @@ import numpy as np
 
 from drivers.errors import CameraError, DeviceError, TactileError
 from drivers.types import ColorFrame, RigDevices, StreamStats, TactileSample
+from protocols.settings import RecordingSettings
 from protocols.sync_report import trial_report
 
 GRAY_SCALE = 0.5               # evidence works on half-size grey copies (memory: 77 kB per frame)
@@ -94,18 +95,18 @@ class Recorder:
     threads_cpu_s = 0.0            # CPU seconds of every recorder thread that has ended in this process (what
     _cpu_lock = threading.Lock()   # `rig bench acquisition` reports as the recorder's share of a core)
 
-    def __init__(self, devices: RigDevices, cfg: dict, writer=None, arm_poll_hz: float = 40.0,
+    def __init__(self, devices: RigDevices, recording: RecordingSettings, writer=None, arm_poll_hz: float = 40.0,
                  read_timeout_s: float = 0.5, join_timeout_s: float = 5.0, keep_gray: bool = True):
         self.devices = devices
         self.clock = devices.clock
-        self.fps = float(cfg["recording"]["fps"])
-        self.limits = dict(cfg["recording"])
+        self.fps = float(recording.fps)
+        self.limits = recording
         self.writer = writer
         self.arm_poll_hz = arm_poll_hz
         self.read_timeout_s = read_timeout_s
         # A stream is lost after `stream_loss_frames` frame periods without a sample (a tactile sensor: at least
         # three of its own periods); reads wait half of that, so a loss is seen within 1.5 times the bound.
-        self.loss_frames = int(cfg["recording"]["stream_loss_frames"])
+        self.loss_frames = int(recording.stream_loss_frames)
         self.camera_loss_s = self.loss_frames / max(self.fps, 1e-3)
         self.tactile_loss_s = max(self.camera_loss_s, 3.0 / max(float(devices.tactile.nominal_rate_hz), 1e-3))
         self.join_timeout_s = join_timeout_s

@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from drivers.frame_gaps import count_gaps
+from protocols.settings import RecordingSettings
 
 TAXELS = 16
 TAIL_PERIODS = 10       # a sensor silent for longer than this many of its periods before the stop lost its tail
@@ -38,11 +39,11 @@ def _pct(values: np.ndarray, q: float) -> float:
 def trial_report(*, fps: float, cam_seq: list[int], cam_t_device_ms: list[float], cam_t_host: list[float],
                  driver_dropped: int, driver_overflowed: int, duplicates: int,
                  tactile_age_ms: np.ndarray, n_sensors: int, tactile_readings: list[int],
-                 missing_taxels: int, limits: dict, window_s: float | None = None,
+                 missing_taxels: int, limits: RecordingSettings, window_s: float | None = None,
                  tactile_tail_ms: list[float] | None = None, tactile_period_ms: float = 10.0,
                  ended_silent: list[str] | None = None) -> dict:
     """Build the report. `tactile_age_ms` is (T, n_sensors), NaN where a sensor had no reading at all;
-    `tactile_readings[k]` counts sensor k's native readings over the trial; `limits` is cfg["recording"]."""
+    `tactile_readings[k]` counts sensor k's native readings over the trial; `limits` is the [recording] section."""
     n = len(cam_seq)
     seq = np.asarray(cam_seq, dtype=np.int64)
     seq_gaps = int(np.clip(np.diff(seq) - 1, 0, None).sum()) if n > 1 else 0
@@ -101,20 +102,20 @@ def trial_report(*, fps: float, cam_seq: list[int], cam_t_device_ms: list[float]
     return rep
 
 
-def verdict_reasons(rep: dict, limits: dict) -> list[str]:
+def verdict_reasons(rep: dict, limits: RecordingSettings) -> list[str]:
     """One line per limit the report breaks (empty: within limits)."""
     reasons = []
     if rep["frames_received"] == 0:
         return ["no camera frames were recorded"]
-    if rep["dropped"] > limits["max_dropped_frames"]:
-        reasons.append(f"{rep['dropped']} camera frames dropped (limit {limits['max_dropped_frames']})")
+    if rep["dropped"] > limits.max_dropped_frames:
+        reasons.append(f"{rep['dropped']} camera frames dropped (limit {limits.max_dropped_frames})")
     if rep.get("ended_silent"):
         reasons.append(f"{', '.join(rep['ended_silent'])} sent nothing after the stop: the stream ended during the "
                        f"trial (a lost tail)")
     edges = rep.get("frames_missing_at_edges") or 0
-    if edges > limits["max_dropped_frames"]:
+    if edges > limits.max_dropped_frames:
         reasons.append(f"{edges} camera frames missing at the start or end of the acquisition window (limit "
-                       f"{limits['max_dropped_frames']}): the stream stopped early or started late")
+                       f"{limits.max_dropped_frames}): the stream stopped early or started late")
     tails = rep.get("tactile_tail_ms") or []
     late = [k for k, ms in enumerate(tails) if ms > rep.get("tactile_tail_limit_ms", float("inf"))]
     if late:
@@ -123,15 +124,15 @@ def verdict_reasons(rep: dict, limits: dict) -> list[str]:
     if rep["tactile_silent_sensors"]:
         reasons.append(f"no tactile readings from sensor(s) {rep['tactile_silent_sensors']}")
     p95 = rep["tactile_age_ms_p95"]
-    if p95 is None or p95 > limits["max_tactile_age_p95_ms"]:
-        reasons.append(f"tactile age p95 {p95} ms (limit {limits['max_tactile_age_p95_ms']} ms)")
-    if rep["taxel_missing_frac"] > limits["max_missing_taxel_frac"]:
+    if p95 is None or p95 > limits.max_tactile_age_p95_ms:
+        reasons.append(f"tactile age p95 {p95} ms (limit {limits.max_tactile_age_p95_ms} ms)")
+    if rep["taxel_missing_frac"] > limits.max_missing_taxel_frac:
         reasons.append(f"{rep['taxel_missing_frac']:.1%} taxel frames missing "
-                       f"(limit {limits['max_missing_taxel_frac']:.1%})")
+                       f"(limit {limits.max_missing_taxel_frac:.1%})")
     return reasons
 
 
-def session_report(reports: list[dict], limits: dict | None = None) -> dict:
+def session_report(reports: list[dict], limits: RecordingSettings | None = None) -> dict:
     """Totals over the trials of a session: sums of counts, worst tactile ages, trials out of limits."""
     if not reports:
         return {"trials": 0}
@@ -156,5 +157,5 @@ def session_report(reports: list[dict], limits: dict | None = None) -> dict:
         "out_of_limits": sum(1 for r in reports if r.get("verdict") != "ok"),
     }
     if limits is not None:
-        out["limits"] = dict(limits)
+        out["limits"] = limits.as_dict()
     return out

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from protocols.evidence import compute_evidence, find_fingers, tactile_cue
+from protocols.settings import EvidenceSettings
 
-ECFG = {"px_per_mm": 0.0, "slip_displacement_mm": 4.0, "tactile_shift_taxels": 0.8}
+ECFG = EvidenceSettings(px_per_mm=0.0, slip_displacement_mm=4.0, tactile_shift_taxels=0.8)
 W, H = 320, 240                 # drawn directly at the half size the recorder keeps for the evidence
 PPM = 5.0                       # finger-plane px/mm at full resolution (2.5 in these half-size frames)
 HP = PPM / 2
@@ -110,7 +111,7 @@ def test_fingers_and_scale_are_found_from_the_images():
     tac, base = _no_tactile(len(frames))
     ev = compute_evidence(frames, phases, grip, tac, base, ECFG, image_scale=0.5)
     assert ev["image_px_per_mm"] == pytest.approx(PPM, rel=0.1)
-    ev2 = compute_evidence(frames, phases, grip, tac, base, {**ECFG, "px_per_mm": 5.0}, image_scale=0.5)
+    ev2 = compute_evidence(frames, phases, grip, tac, base, ECFG.replace(px_per_mm=5.0), image_scale=0.5)
     assert ev2["image_px_per_mm"] == 5.0 and ev2["image_scale_source"] == "config"
 
 
@@ -152,6 +153,6 @@ def test_no_lift_means_no_evidence_label():
 def test_known_pad_rows_from_the_config_place_the_template():
     frames, phases, grip = draw_sequence(slip=True, seed=2)
     tac, base = _no_tactile(len(frames))
-    ev = compute_evidence(frames, phases, grip, tac, base, {**ECFG, "pad_rows": [200, 330]}, image_scale=0.5)
+    ev = compute_evidence(frames, phases, grip, tac, base, ECFG.replace(pad_rows=[200, 330]), image_scale=0.5)
     assert ev["fingers"]["top"] == 100 and ev["fingers"]["bottom"] == 165
     assert ev["image_displacement_mm"] == pytest.approx(30.0, abs=2.5) and ev["label"] == 0

@@ -8,6 +8,7 @@ import pytest
 
 from drivers.frame_gaps import GapCounter, count_gaps
 from drivers.types import StreamStats
+from protocols.settings import RecordingSettings
 from protocols.sync_report import trial_report
 
 FPS = 30.0
@@ -80,7 +81,7 @@ def test_sync_report_gives_both_counts():
     rep = trial_report(fps=FPS, cam_seq=nums, cam_t_device_ms=ts, cam_t_host=[t / 1000 for t in ts],
                        driver_dropped=2, driver_overflowed=0, duplicates=0,
                        tactile_age_ms=np.full((n, 2), 1.0), n_sensors=2, tactile_readings=[300, 300],
-                       missing_taxels=0, limits={"max_dropped_frames": 0, "max_tactile_age_p95_ms": 10.0,
-                                                 "max_missing_taxel_frac": 0.02})
+                       missing_taxels=0, limits=RecordingSettings(max_dropped_frames=0, max_tactile_age_p95_ms=10.0,
+                                                                  max_missing_taxel_frac=0.02))
     assert rep["dropped"] == 2 and rep["dropped_by_number"] == 2
     assert rep["dropped_by_time"] > 2                        # jitter alone would have been counted

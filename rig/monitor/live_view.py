@@ -16,6 +16,7 @@ from drivers.drop_oldest import DropOldestQueue
 from drivers.errors import DeviceError
 from protocols.hooks import TrialContext
 from protocols.recorder import Recorder
+from protocols.settings import RecordingSettings
 from rig.monitor.reflex import SlipReflex, tactile_from_live
 from rig.monitor.worker import FrameRecord, MonitorWorker, percentile
 
@@ -106,14 +107,13 @@ def run_live(devices, cfg: dict, worker: MonitorWorker, seconds: float | None, *
     redrawing the view; with `video` (a MonitorVideo) write every recorded frame with the latest decision;
     `hooks` (e.g. the Foxglove view) see the run as one trial, "live". Returns the monitor's summary (the
     same dict `rig collect` puts in meta)."""
-
     try:                                   # the baseline from the last trial, or one taken now (no contact)
         devices.tactile.baseline()
     except DeviceError:
         devices.tactile.record_baseline(cfg["tactile"]["baseline_s"])
     reflex = SlipReflex(worker, on_slip="log")
     view = TerminalView(out)
-    rec = Recorder(devices, cfg, writer=None, keep_gray=False)
+    rec = Recorder(devices, RecordingSettings.from_table(cfg["recording"]), writer=None, keep_gray=False)
     ctx = TrialContext(object="live", trial_label="live", commanded_width_mm=0.0, backend=devices.backend)
     ctx.recorder = rec
     vid_sub = DropOldestQueue(8) if video is not None else None
