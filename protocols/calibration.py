@@ -25,6 +25,7 @@ from protocols.grasp_lift import run_grasp_lift
 from protocols.hooks import Hooks, NullHooks, Progress, ProtocolError
 from protocols.registry import ObjectInfo, set_calibration
 from protocols.session_lock import holding
+from protocols.settings import TrialSettings
 from protocols.trial_files import PARTIAL_SUFFIX, SLIP, STABLE, label_name
 
 
@@ -75,8 +76,8 @@ def next_attempt_index(cal_dir: Path) -> int:
     return max(used) + 1 if used else 0
 
 
-def calibrate(devices, cfg: dict, data_dir: Path | str, object_info: ObjectInfo, hooks: Hooks | None = None,
-              judge: str = "auto", tolerance: float = 0.5, max_attempts: int = 12,
+def calibrate(devices, settings: TrialSettings, data_dir: Path | str, object_info: ObjectInfo,
+              hooks: Hooks | None = None, judge: str = "auto", tolerance: float = 0.5, max_attempts: int = 12,
               progress: Callable[[Progress], None] | None = None,
               ask: Callable[[dict], bool] | None = None, stable_mm: float | None = None,
               slip_mm: float | None = None, write_registry: bool = True) -> CalibrationResult:
@@ -92,7 +93,7 @@ def calibrate(devices, cfg: dict, data_dir: Path | str, object_info: ObjectInfo,
         raise ProtocolError(f"--tolerance must be > 0 mm (got {tolerance})")
     if max_attempts < 1:
         raise ProtocolError(f"--max-attempts must be at least 1 (got {max_attempts})")
-    top = cfg["gripper"]["max_opening_mm"]
+    top = settings.gripper.max_opening_mm
     lo = 0.0 if stable_mm is None else float(stable_mm)
     hi = min(object_info.width_mm, top) if slip_mm is None else float(slip_mm)
     if object_info.width_mm > top:
@@ -102,11 +103,11 @@ def calibrate(devices, cfg: dict, data_dir: Path | str, object_info: ObjectInfo,
         raise ProtocolError(f"calibration bracket [{lo:g}, {hi:g}] mm must satisfy 0 <= stable < slip <= {top:g}")
     hooks = hooks or NullHooks()
     with holding(Path(data_dir) / object_info.name):        # one writer per object (collections take it too)
-        return _calibrate(devices, cfg, data_dir, object_info, hooks, judge, tolerance, max_attempts, progress,
+        return _calibrate(devices, settings, data_dir, object_info, hooks, judge, tolerance, max_attempts, progress,
                           ask, lo, hi, write_registry)
 
 
-def _calibrate(devices, cfg, data_dir, object_info, hooks, judge, tolerance, max_attempts, progress, ask, lo, hi,
+def _calibrate(devices, settings, data_dir, object_info, hooks, judge, tolerance, max_attempts, progress, ask, lo, hi,
                write_registry) -> CalibrationResult:
     cal_dir = Path(data_dir) / object_info.name / "calibration"
     cal_dir.mkdir(parents=True, exist_ok=True)
@@ -138,7 +139,7 @@ def _calibrate(devices, cfg, data_dir, object_info, hooks, judge, tolerance, max
 
         on_phase = (lambda ph: progress(Progress("phase", "calibrate", n, max_attempts, trial=label_txt, phase=ph,
                                                  width_mm=width))) if progress else None
-        res = run_grasp_lift(devices, cfg, object_info.name, object_info.width_mm, width, cal_dir / name,
+        res = run_grasp_lift(devices, settings, object_info.name, object_info.width_mm, width, cal_dir / name,
                              label_txt, hooks, labeler=labeler, on_phase=on_phase,
                              extra_meta={"critical_width_mm": object_info.critical_width_mm})
         stable = res.meta["label"] == STABLE

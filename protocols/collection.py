@@ -27,7 +27,7 @@ from protocols.grasp_lift import run_grasp_lift
 from protocols.hooks import Hooks, NullHooks, Progress, ProtocolError
 from protocols.registry import ObjectInfo
 from protocols.session_lock import holding
-from protocols.settings import RecordingSettings
+from protocols.settings import RecordingSettings, TrialSettings
 from protocols.sync_report import session_report
 from protocols.trial_files import (PARTIAL_SUFFIX, SLIP, STABLE, atomic_write_json, is_label,
                                    label_name, labels_text, read_trial, trial_name)
@@ -41,17 +41,17 @@ def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
-def plan_widths(cfg: dict, object_info: ObjectInfo, trials: int | None = None,
+def plan_widths(settings: TrialSettings, object_info: ObjectInfo, trials: int | None = None,
                 widths: list[float] | None = None) -> tuple[list[float], str]:
     """The widths to collect, and where they came from ("schedule" or "override")."""
-    top = cfg["gripper"]["max_opening_mm"]
+    top = settings.gripper.max_opening_mm
     if widths:
         return [check_range(float(w), top) for w in widths], "override"
-    p = cfg["protocol"]
-    n = int(trials if trials is not None else p["trials"])
+    p = settings.protocol
+    n = int(trials if trials is not None else p.trials)
     if n < 1:
         raise ProtocolError(f"--trials must be at least 1 (got {n})")
-    n_stable, n_slip = split_counts(n, p["trials"], p["stable_trials"])
+    n_stable, n_slip = split_counts(n, p.trials, p.stable_trials)
     tol = float(object_info.calibration.get("tolerance", 0.5)) if object_info.calibration else 0.5
     return schedule(object_info.critical_width_mm, n_stable, n_slip, tol, top, object_info.width_mm), "schedule"
 
@@ -236,8 +236,9 @@ def open_session(obj_dir: Path, object_info: ObjectInfo, widths: list[float], so
     return s
 
 
-def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: ObjectInfo, hooks: Hooks | None = None,
-                   trials: int | None = None, widths: list[float] | None = None, resume: bool = False,
+def run_collection(devices, settings: TrialSettings, data_dir: Path | str, object_info: ObjectInfo,
+                   hooks: Hooks | None = None, trials: int | None = None, widths: list[float] | None = None,
+                   resume: bool = False,
                    progress: Callable[[Progress], None] | None = None, seed: int | None = None) -> dict:
     """Collect (or resume) one object's trials; returns the summary (see `summarize`).
 
@@ -249,13 +250,13 @@ def run_collection(devices, cfg: dict, data_dir: Path | str, object_info: Object
                             f"{Path(data_dir) / 'objects.toml'}: run `rig calibrate-critical-width --object "
                             f"{object_info.name}` first")
     hooks = hooks or NullHooks()
-    seed = int(cfg["protocol"]["trial_order_seed"] if seed is None else seed)
-    planned, source = plan_widths(cfg, object_info, trials, widths)
+    seed = int(settings.protocol.trial_order_seed if seed is None else seed)
+    planned, source = plan_widths(settings, object_info, trials, widths)
     obj_dir = Path(data_dir) / object_info.name
     with holding(obj_dir):                  # one writer per object, released by the kernel on any death
         session = open_session(obj_dir, object_info, planned, source, seed, resume, explicit_widths=bool(widths),
                                explicit_trials=trials is not None)
-        return _collect(devices, cfg, obj_dir, session, object_info, hooks, seed, progress)
+        return _collect(devices, settings, obj_dir, session, object_info, hooks, seed, progress)
 
 
 def _demote_metaless(trial_dir: Path) -> str | None:
@@ -273,9 +274,9 @@ def _demote_metaless(trial_dir: Path) -> str | None:
     return f"{trial_dir.name} had no meta.json: treated as interrupted and recorded again"
 
 
-def _collect(devices, cfg: dict, obj_dir: Path, session: Session, object_info: ObjectInfo, hooks: Hooks,
+def _collect(devices, settings: TrialSettings, obj_dir: Path, session: Session, object_info: ObjectInfo, hooks: Hooks,
              seed: int, progress: Callable[[Progress], None] | None) -> dict:
-    max_requeues = int(cfg["recording"]["max_requeues"])
+    max_requeues = int(settings.recording.max_requeues)
     crit = float(object_info.critical_width_mm)
 
     i = 0
@@ -299,7 +300,7 @@ def _collect(devices, cfg: dict, obj_dir: Path, session: Session, object_info: O
                                                                width_mm=e["width_mm"]))) if progress else None
         extra = {"session": {"seed": seed, "index": i, "requeue_of": entry.get("requeue_of"),
                              "widths_source": session.data.get("widths_source"), "writer_pid": os.getpid()}}
-        res = run_grasp_lift(devices, cfg, object_info.name, object_info.width_mm, entry["width_mm"],
+        res = run_grasp_lift(devices, settings, object_info.name, object_info.width_mm, entry["width_mm"],
                              obj_dir / entry["trial"], entry["trial"], hooks,
                              labeler=_labeler(entry["width_mm"], crit), extra_meta=extra, on_phase=on_phase)
         new = session.maybe_requeue(entry, res.meta, max_requeues)
@@ -311,10 +312,10 @@ def _collect(devices, cfg: dict, obj_dir: Path, session: Session, object_info: O
         i += 1
     session.data["status"] = "complete"
     session.save()
-    return summarize(obj_dir, session.plan, cfg)
+    return summarize(obj_dir, session.plan, settings.recording)
 
 
-def summarize(obj_dir: Path, plan: list[dict], cfg: dict) -> dict:
+def summarize(obj_dir: Path, plan: list[dict], recording: RecordingSettings) -> dict:
     """What the CLI prints: per-trial rows, label counts, flagged trials, drops, tactile age."""
     rows, reports = [], []
     requeued_from = {e["requeue_of"] for e in plan if e.get("requeue_of")}
@@ -347,5 +348,5 @@ def summarize(obj_dir: Path, plan: list[dict], cfg: dict) -> dict:
         "disagreements": [r["trial"] for r in done if any(f.startswith("evidence disagrees") for f in r["flags"])],
         "requeued": sorted(requeued_from),
         "missing": [r["trial"] for r in rows if r["status"] == "missing"],
-        "sync": session_report(reports, RecordingSettings.from_table(cfg["recording"])),
+        "sync": session_report(reports, recording),
     }

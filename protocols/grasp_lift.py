@@ -27,11 +27,12 @@ import numpy as np
 
 from drivers.drop_oldest import DropOldestQueue
 from drivers.errors import ArmTimeout, DeviceError
+from drivers.settings import GripperSettings
 from drivers.types import RigDevices
 from protocols.evidence import compute_evidence
 from protocols.hooks import Hooks, NullHooks, ProtocolError, TrialContext
 from protocols.recorder import GRAY_SCALE, Recorder, Recording
-from protocols.settings import EvidenceSettings, RecordingSettings
+from protocols.settings import SafetySettings, TrialSettings
 from protocols.trial_files import TrialWriter
 from protocols.widths import check_range
 
@@ -61,12 +62,12 @@ def motion_timeout(distance_mm: float, speed_mm_s: float, acc_mm_s2: float, marg
     return abs(distance_mm) / max(speed_mm_s, 1e-3) + speed_mm_s / max(acc_mm_s2, 1e-3) + margin_s
 
 
-def check_width(width_mm: float, cfg: dict) -> float:
-    return check_range(width_mm, cfg["gripper"]["max_opening_mm"])
+def check_width(width_mm: float, gripper: GripperSettings) -> float:
+    return check_range(width_mm, gripper.max_opening_mm)
 
 
-def check_pose(pose, cfg: dict, what: str) -> tuple:
-    lo, hi = cfg["safety"]["workspace_min"], cfg["safety"]["workspace_max"]
+def check_pose(pose, safety: SafetySettings, what: str) -> tuple:
+    lo, hi = safety.workspace_min, safety.workspace_max
     for axis, v, a, b in zip("xyz", pose[:3], lo, hi):
         if not a <= v <= b:
             raise ProtocolError(f"{what}: {axis} = {v:.1f} mm lies outside the safety workspace [{a:g}, {b:g}] "
@@ -94,11 +95,11 @@ def valid_frame_range(phases: list[str], n_min: int) -> tuple[list[int], bool]:
 class _Trial:
     """State of one run; methods are the protocol's steps."""
 
-    def __init__(self, devices: RigDevices, cfg: dict, hooks: Hooks, ctx: TrialContext,
+    def __init__(self, devices: RigDevices, settings: TrialSettings, hooks: Hooks, ctx: TrialContext,
                  on_phase: Callable[[str], None] | None):
         self.d = devices
-        self.cfg = cfg
-        self.p = cfg["protocol"]
+        self.p = settings.protocol
+        self.g = settings.gripper
         self.hooks = hooks
         self.ctx = ctx
         self.on_phase = on_phase
@@ -122,11 +123,11 @@ class _Trial:
     def move_to(self, pose, speed, acc) -> None:
         here = self.d.arm.pose()
         dist = float(np.linalg.norm(np.subtract(pose[:3], here[:3])))
-        self.d.arm.move_to(pose, speed, acc, timeout_s=motion_timeout(dist, speed, acc, self.p["motion_margin_s"]))
+        self.d.arm.move_to(pose, speed, acc, timeout_s=motion_timeout(dist, speed, acc, self.p.motion_margin_s))
 
     def gripper(self, opening: float, wait: bool = True) -> None:
-        self.d.arm.set_gripper_mm(opening, wait=wait, timeout_s=self.cfg["gripper"]["timeout_s"],
-                                  speed=self.p["close_speed"])
+        self.d.arm.set_gripper_mm(opening, wait=wait, timeout_s=self.g.timeout_s,
+                                  speed=self.p.close_speed)
 
     # -- polling with hooks --------------------------------------------------------------------------------
     def serve(self) -> str | None:
@@ -171,7 +172,7 @@ class _Trial:
         g0 = self.d.arm.gripper_mm()
         self.gripper(width, wait=False)
         t0 = clock.now()
-        deadline = t0 + self.cfg["gripper"]["timeout_s"]
+        deadline = t0 + self.g.timeout_s
         last_g, last_change = g0, t0
         while True:
             if self.serve() == "stop":
@@ -185,7 +186,7 @@ class _Trial:
                 return
             if now > deadline:
                 self.d.arm.stop()
-                raise ArmTimeout(f"gripper did not reach {width:.1f} mm within {self.cfg['gripper']['timeout_s']:g} s "
+                raise ArmTimeout(f"gripper did not reach {width:.1f} mm within {self.g.timeout_s:g} s "
                                  f"(at {g:.1f} mm); arm stopped. Check the gripper and [gripper] timeout_s")
             clock.sleep(POLL_S)
 
@@ -193,10 +194,10 @@ class _Trial:
         """Lift by dz, polling the hooks: "stop" halts the lift; "regrasp" stops the arm, closes the gripper by
         the context's step (bounded like any close) and resumes the lift to the same target height."""
         arm, clock = self.d.arm, self.d.clock
-        speed, acc = self.p["lift_speed_mm_s"], self.p["lift_acc_mm_s2"]
+        speed, acc = self.p.lift_speed_mm_s, self.p.lift_acc_mm_s2
         z0 = arm.pose()[2]
         target = z0 + dz
-        timeout = motion_timeout(dz, speed, acc, self.p["motion_margin_s"])
+        timeout = motion_timeout(dz, speed, acc, self.p.motion_margin_s)
         arm.move_z(dz, speed, acc, timeout_s=timeout, wait=False)
         t0 = clock.now()
         while True:
@@ -213,7 +214,7 @@ class _Trial:
                     self._regrasping = False
                 remaining = target - arm.pose()[2]
                 if remaining > 0.3:
-                    timeout = motion_timeout(remaining, speed, acc, self.p["motion_margin_s"])
+                    timeout = motion_timeout(remaining, speed, acc, self.p.motion_margin_s)
                     arm.move_z(remaining, speed, acc, timeout_s=timeout, wait=False)
                     t0 = clock.now()
                 self.event(f"lift resumed after regrasp ({remaining:.1f} mm to go)")
@@ -229,8 +230,8 @@ class _Trial:
         arm.wait_motion(timeout_s=max(0.5, timeout - (clock.now() - t0)))
 
 
-def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_width_mm: float, width_mm: float,
-                   out_dir: Path | str, trial_label: str, hooks: Hooks | None = None, *,
+def run_grasp_lift(devices: RigDevices, settings: TrialSettings, object_name: str, object_width_mm: float,
+                   width_mm: float, out_dir: Path | str, trial_label: str, hooks: Hooks | None = None, *,
                    labeler: Callable[[dict], dict] | None = None, extra_meta: dict | None = None,
                    on_phase: Callable[[str], None] | None = None, writer_factory=TrialWriter) -> TrialResult:
     """Run one trial and commit it to `out_dir` (e.g. DATA/obj/trial_003).
@@ -238,22 +239,23 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
     `labeler(meta) -> dict` gets the measured meta (evidence included) and returns the keys that decide the
     label: label, label_source, and optionally flags (a list, appended) and anything else; it runs before the
     commit so a trial never exists on disk without its label. `extra_meta` is merged first (e.g.
-    critical_width_mm, session info). Raises ProtocolError for bad input before anything moves.
+    critical_width_mm, session info). `settings` are the config sections a trial reads (meta.json keeps the
+    whole config beside them). Raises ProtocolError for bad input before anything moves.
     """
     hooks = hooks or NullHooks()
-    p, g = cfg["protocol"], cfg["gripper"]
-    width_mm = check_width(width_mm, cfg)
-    grasp = check_pose(p["grasp_pose"], cfg, "[protocol] grasp_pose")
-    approach = check_pose((grasp[0], grasp[1], grasp[2] + p["approach_height_mm"], *grasp[3:]), cfg,
+    p, g, safety = settings.protocol, settings.gripper, settings.safety
+    width_mm = check_width(width_mm, g)
+    grasp = check_pose(p.grasp_pose, safety, "[protocol] grasp_pose")
+    approach = check_pose((grasp[0], grasp[1], grasp[2] + p.approach_height_mm, *grasp[3:]), safety,
                           "approach pose")
-    check_pose((grasp[0], grasp[1], grasp[2] + p["lift_mm"], *grasp[3:]), cfg, "top of the lift")
-    open_w = min(object_width_mm + p["open_margin_mm"], g["max_opening_mm"])
+    check_pose((grasp[0], grasp[1], grasp[2] + p.lift_mm, *grasp[3:]), safety, "top of the lift")
+    open_w = min(object_width_mm + p.open_margin_mm, g.max_opening_mm)
     open_w = max(open_w, width_mm)
 
     writer = writer_factory(Path(out_dir))            # fails here (unwritable, exists) before anything moves
     ctx = TrialContext(object=object_name, trial_label=trial_label, commanded_width_mm=width_mm,
                        backend=devices.backend, writer=writer)
-    t = _Trial(devices, cfg, hooks, ctx, on_phase)
+    t = _Trial(devices, settings, hooks, ctx, on_phase)
     started_at = datetime.now(timezone.utc).isoformat(timespec="seconds")
     arm = devices.arm
     recording: Recording | None = None
@@ -262,32 +264,32 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
         hooks.place_object(object_name, trial_label)
         t.phase("approach")
         t.gripper(open_w, wait=True)
-        t.move_to(approach, p["move_speed_mm_s"], p["move_acc_mm_s2"])
+        t.move_to(approach, p.move_speed_mm_s, p.move_acc_mm_s2)
         t.phase("descend")
-        t.move_to(grasp, p["move_speed_mm_s"], p["move_acc_mm_s2"])
+        t.move_to(grasp, p.move_speed_mm_s, p.move_acc_mm_s2)
         t.phase("baseline")
-        baseline = devices.tactile.record_baseline(cfg["tactile"]["baseline_s"])
+        baseline = devices.tactile.record_baseline(settings.tactile.baseline_s)
         z_grasp = arm.pose()[2]
 
-        t.rec = Recorder(devices, RecordingSettings.from_table(cfg["recording"]), writer)
+        t.rec = Recorder(devices, settings.recording, writer)
         ctx.recorder = t.rec
         t.sub = DropOldestQueue(HOOK_QUEUE_SIZE)
         t.rec.listen(t.sub.put)
         hooks.on_trial_start(ctx)
         t.rec.start("pre")
         t.phase("pre")
-        t.dwell(p["pre_roll_s"])
+        t.dwell(p.pre_roll_s)
         if not t.stopped_by_hook:
             t.phase("close")
             t.close_gripper(width_mm)
         if not t.stopped_by_hook:
             t.phase("settle")
-            t.dwell(p["settle_s"])
+            t.dwell(p.settle_s)
         if not t.stopped_by_hook:
             t.phase("lift")
-            t.lift(p["lift_mm"])
+            t.lift(p.lift_mm)
         t.phase("hold")
-        t.dwell(p["hold_s"])
+        t.dwell(p.hold_s)
         recording = t.rec.stop()
         recording.sync["subscriber_drops"] = t.sub.dropped
         for item in t.sub.drain():          # the frames recorded since the last poll: seen, too late to act on
@@ -298,19 +300,19 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
         t.phase("lower")
         dz = z_grasp - arm.pose()[2]
         if abs(dz) > 0.05:
-            arm.move_z(dz, p["lift_speed_mm_s"] * 2, p["lift_acc_mm_s2"],
-                       timeout_s=motion_timeout(dz, p["lift_speed_mm_s"] * 2, p["lift_acc_mm_s2"],
-                                                p["motion_margin_s"]), wait=True)
+            arm.move_z(dz, p.lift_speed_mm_s * 2, p.lift_acc_mm_s2,
+                       timeout_s=motion_timeout(dz, p.lift_speed_mm_s * 2, p.lift_acc_mm_s2, p.motion_margin_s),
+                       wait=True)
         t.phase("release")
         t.gripper(open_w, wait=True)
         t.phase("retreat")
-        t.move_to(approach, p["move_speed_mm_s"], p["move_acc_mm_s2"])
+        t.move_to(approach, p.move_speed_mm_s, p.move_acc_mm_s2)
 
         t.phase("evidence")
         evidence = compute_evidence(recording.gray, [r["phase"] for r in recording.rows],
                                     [r["gripper_mm"] for r in recording.rows], recording.tactile, baseline,
-                                    EvidenceSettings.from_table(cfg["evidence"]), image_scale=GRAY_SCALE)
-        vf, enough = valid_frame_range([r["phase"] for r in recording.rows], cfg["recording"]["valid_frames_min"])
+                                    settings.evidence, image_scale=GRAY_SCALE)
+        vf, enough = valid_frame_range([r["phase"] for r in recording.rows], settings.recording.valid_frames_min)
         extra = hooks.on_trial_end(ctx) or {}
         flags: list[str] = []
         if recording.sync["verdict"] != "ok":
@@ -340,7 +342,7 @@ def run_grasp_lift(devices: RigDevices, cfg: dict, object_name: str, object_widt
             "phases": [[round(tp - t0, 4), name] for tp, name in recording.phase_times],
             "events": ctx.events,
             "devices": [asdict(info) for info in devices.describe()],
-            "config": cfg,
+            "config": settings.record,
             "started_at": started_at,
             "software_version": software_version(),
         }

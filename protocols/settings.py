@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from drivers.config_section import ConfigError, Section, setting, shown
+from drivers.settings import GripperSettings, TactileSettings
 
 
 @dataclass(frozen=True)
@@ -104,3 +105,18 @@ def check_reach(protocol: ProtocolSettings, safety: SafetySettings) -> None:
                               f"[{shown(a)}, {shown(b)}] mm ([safety] workspace_min, workspace_max)")
     if pose[2] + protocol.approach_height_mm > hi[2] or pose[2] + protocol.lift_mm > hi[2]:
         raise ConfigError("[protocol] approach or lift height leaves the safety workspace")
+
+
+@dataclass(frozen=True)
+class TrialSettings:
+    """What a grasp-lift trial, and the collection and calibration made of them, read of the config: their own
+    sections, not the whole config. `record` is the whole effective config as meta.json keeps it ("config"),
+    so a trial says how it was recorded; the protocols write it and never read it."""
+
+    protocol: ProtocolSettings
+    gripper: GripperSettings
+    safety: SafetySettings
+    recording: RecordingSettings
+    evidence: EvidenceSettings
+    tactile: TactileSettings
+    record: dict

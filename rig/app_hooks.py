@@ -46,5 +46,5 @@ def rig_hooks(built, assume_yes: bool = False) -> Hooks:
     if not built.is_mock:
         return OperatorHooks(assume_yes=assume_yes)
     # [sim] faults and --fault: rehearsed faults (rig/sim_faults.py)
-    faults = parse_faults(built.cfg["sim"]["faults"], built.cfg["sim"]["arm"])
+    faults = parse_faults(built.cfg.sim.faults, built.cfg.sim.arm)
     return combine(SimHooks(built.sim), FaultHooks(built.sim, faults) if faults else None)

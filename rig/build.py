@@ -3,7 +3,8 @@
 `build_rig(cfg, mock=False)` connects our drivers to the hardware the config names; `build_rig(cfg, mock=True,
 ...)` starts the simulated rig and connects the SAME drivers to its simulated devices (the xArm driver gets the
 simulated XArmAPI object, the camera driver a pyrealsense2 context holding a software device, the XELA driver a
-python-can virtual bus). Everything above (protocols, the monitor) receives only `RigDevices`.
+python-can virtual bus). Everything above (protocols, the monitor) receives only `RigDevices`, and the config
+the rig was built with (`BuiltRig.cfg`: on the simulated rig, with the camera mount filled in).
 
 The device and simulator imports sit inside the two builders on purpose: a lab machine on real hardware never
 loads the simulator, a simulated run never needs a vendor SDK it does not use, and the commands that import
@@ -14,22 +15,21 @@ from __future__ import annotations
 import math
 from contextlib import ExitStack
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from drivers.clock import HOST_CLOCK
 from drivers.gripper_table import GripperTable
 from drivers.types import RigDevices
 from drivers.xela_layout import XelaLayout
+from rig.config import RigConfig
 from rig.errors import UserError
 
 
-def gripper_table(cfg: dict) -> GripperTable:
-    g = cfg["gripper"]
-    return GripperTable(g["table_pos"], g["table_mm"])
+def gripper_table(cfg: RigConfig) -> GripperTable:
+    return GripperTable(cfg.gripper.table_pos, cfg.gripper.table_mm)
 
 
-def xela_layout(cfg: dict) -> XelaLayout:
-    return XelaLayout.from_config(cfg["tactile"])
+def xela_layout(cfg: RigConfig) -> XelaLayout:
+    return XelaLayout.from_config(cfg.tactile.as_dict())
 
 
 def parse_sim_speed(value) -> float:
@@ -52,7 +52,7 @@ class BuiltRig:
     """The devices plus what the application needs around them (object placement, simulator truth)."""
 
     devices: RigDevices
-    cfg: dict
+    cfg: RigConfig
     sim: object | None = None           # mock.rig.SimRig on the simulated rig
     _stack: ExitStack = field(default_factory=ExitStack)
 
@@ -75,36 +75,35 @@ class BuiltRig:
         self.close()
 
 
-def _arm_kwargs(cfg: dict) -> dict:
-    a, g, s = cfg["arm"], cfg["gripper"], cfg["safety"]
-    return dict(ip=a["ip"], report_type=a["report_type"], check_joint_limit=a["check_joint_limit"],
-                forbid_uds=a["forbid_uds"], baud_checkset=a["baud_checkset"],
-                connect_timeout_s=a["connect_timeout_s"], command_timeout_s=a["command_timeout_s"],
-                max_speed_mm_s=a["max_speed_mm_s"], max_acc_mm_s2=a["max_acc_mm_s2"],
-                workspace_min=tuple(s["workspace_min"]), workspace_max=tuple(s["workspace_max"]),
-                gripper_table=gripper_table(cfg), gripper_speed=g["speed"], gripper_timeout_s=g["timeout_s"],
-                max_opening_mm=g["max_opening_mm"])
+def _arm_kwargs(cfg: RigConfig) -> dict:
+    a, g, s = cfg.arm, cfg.gripper, cfg.safety
+    return dict(ip=a.ip, report_type=a.report_type, check_joint_limit=a.check_joint_limit,
+                forbid_uds=a.forbid_uds, baud_checkset=a.baud_checkset,
+                connect_timeout_s=a.connect_timeout_s, command_timeout_s=a.command_timeout_s,
+                max_speed_mm_s=a.max_speed_mm_s, max_acc_mm_s2=a.max_acc_mm_s2,
+                workspace_min=tuple(s.workspace_min), workspace_max=tuple(s.workspace_max),
+                gripper_table=gripper_table(cfg), gripper_speed=g.speed, gripper_timeout_s=g.timeout_s,
+                max_opening_mm=g.max_opening_mm)
 
 
-def _camera_kwargs(cfg: dict) -> dict:
-    c = cfg["camera"]
-    return dict(serial=c["serial"], width=c["width"], height=c["height"], fps=c["fps"], crop=tuple(c["crop"]),
-                out_size=(c["out_width"], c["out_height"]), queue_size=c["queue_size"],
-                exposure_us=c["exposure_us"], start_timeout_s=c["start_timeout_s"], playback=c["playback"])
+def _camera_kwargs(cfg: RigConfig) -> dict:
+    c = cfg.camera
+    return dict(serial=c.serial, width=c.width, height=c.height, fps=c.fps, crop=tuple(c.crop),
+                out_size=c.out_size, queue_size=c.queue_size,
+                exposure_us=c.exposure_us, start_timeout_s=c.start_timeout_s, playback=c.playback)
 
 
-def _tactile_kwargs(cfg: dict) -> dict:
-    t = cfg["tactile"]
-    return dict(layout=xela_layout(cfg), rate_hz=t["rate_hz"], stale_ms=t["stale_ms"])
+def _tactile_kwargs(cfg: RigConfig) -> dict:
+    return dict(layout=xela_layout(cfg), rate_hz=cfg.tactile.rate_hz, stale_ms=cfg.tactile.stale_ms)
 
 
-def build_rig(cfg: dict, mock: bool = False, object_spec=None, sim_speed: float | None = None,
+def build_rig(cfg: RigConfig, mock: bool = False, object_spec=None, sim_speed: float | None = None,
               start_streams: bool = True) -> BuiltRig:
     """Connect to the rig's devices (or to the simulated rig) and start the streams."""
     return _build_mock(cfg, object_spec, sim_speed, start_streams) if mock else _build_hardware(cfg, start_streams)
 
 
-def _build_hardware(cfg: dict, start_streams: bool) -> BuiltRig:
+def _build_hardware(cfg: RigConfig, start_streams: bool) -> BuiltRig:
     from drivers.realsense import RealSenseCamera
     from drivers.tactile_source import open_tactile
     from drivers.xarm import open_xarm
@@ -112,7 +111,7 @@ def _build_hardware(cfg: dict, start_streams: bool) -> BuiltRig:
     stack = ExitStack()
     try:
         camera = RealSenseCamera(clock=HOST_CLOCK, **_camera_kwargs(cfg))
-        tactile = open_tactile(cfg["tactile"], HOST_CLOCK)      # CAN, a replayed capture or XELA's server
+        tactile = open_tactile(cfg.tactile.as_dict(), HOST_CLOCK)      # CAN, a replayed capture or XELA's server
         arm = open_xarm(clock=HOST_CLOCK, **_arm_kwargs(cfg))
         stack.callback(arm.close)
         if start_streams:
@@ -127,7 +126,7 @@ def _build_hardware(cfg: dict, start_streams: bool) -> BuiltRig:
     return BuiltRig(devices=devices, cfg=cfg, _stack=stack)
 
 
-def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: bool) -> BuiltRig:
+def _build_mock(cfg: RigConfig, object_spec, sim_speed: float | None, start_streams: bool) -> BuiltRig:
     import can
 
     from drivers.xela import XelaSensors
@@ -135,17 +134,17 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
     from mock.rig import SimRig
     from mock.world import Geometry
 
-    s, p = cfg["sim"], cfg["protocol"]
-    _fill_sim_mount_calibration(cfg)
+    cfg = with_sim_mount_calibration(cfg)
+    s, p = cfg.sim, cfg.protocol
     if object_spec is None:
-        catalog = load_catalog(s["catalog"] or None)
+        catalog = load_catalog(s.catalog or None)
         object_spec = next(iter(catalog.values()))
-    speed = sim_speed if sim_speed is not None else s["speed"]
-    grasp = p["grasp_pose"]
+    speed = sim_speed if sim_speed is not None else s.speed
+    grasp = p.grasp_pose
     geometry = Geometry(object_xy=(grasp[0], grasp[1]),
                         tcp_z_at_table=grasp[2] - Geometry.pad_bottom_clearance_mm,
-                        home_pose=(grasp[0], grasp[1], grasp[2] + p["approach_height_mm"], *grasp[3:]))
-    if s.get("arm") == "protocol":
+                        home_pose=(grasp[0], grasp[1], grasp[2] + p.approach_height_mm, *grasp[3:]))
+    if s.arm == "protocol":
         # Import the xArm SDK and the simulated controller before the simulator starts: imported beside the
         # running physics (which holds the interpreter lock most of the time) they took seconds to tens of
         # seconds on a 2-core machine.
@@ -158,9 +157,9 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
         cam_kwargs.pop("serial")
         cam_kwargs.pop("start_timeout_s")
         cam_kwargs.pop("playback")
-        sim = SimRig(object_spec, speed=speed, seed=s["seed"], f_max_n=cfg["gripper"]["force_limit_n"],
+        sim = SimRig(object_spec, speed=speed, seed=s.seed, f_max_n=cfg.gripper.force_limit_n,
                      geometry=geometry, camera_kwargs=cam_kwargs, layout=xela_layout(cfg),
-                     tactile_rate_hz=cfg["tactile"]["rate_hz"])
+                     tactile_rate_hz=cfg.tactile.rate_hz)
         sim.start()
         stack.callback(sim.stop)
         clock = sim.clock
@@ -170,7 +169,7 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
         camera = sim.camera.camera          # our RealSense driver over the software device (or the direct one)
         rx = can.Bus(interface="virtual", channel=sim.can_channel)
         stack.callback(rx.shutdown)
-        if s["tactile"] == "xela_server":       # the simulated sensors behind a simulated XELA server
+        if s.tactile == "xela_server":       # the simulated sensors behind a simulated XELA server
             tactile = _sim_xela_server_source(cfg, sim, rx, stack)
         else:
             tactile = XelaSensors(bus=rx, channel=sim.can_channel, clock=clock, **_tactile_kwargs(cfg))
@@ -181,7 +180,7 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
             stack.callback(tactile.stop)
         # Simulated time waits for our drivers' reader threads rather than outrunning them (the simulated
         # camera registers its own reader).
-        sim.xela.attach_reader(tactile, hold_until_first=s["tactile"] != "xela_server")
+        sim.xela.attach_reader(tactile, hold_until_first=s.tactile != "xela_server")
     except BaseException:
         stack.close()
         raise
@@ -189,28 +188,28 @@ def _build_mock(cfg: dict, object_spec, sim_speed: float | None, start_streams: 
     return BuiltRig(devices=devices, cfg=cfg, sim=sim, _stack=stack)
 
 
-def _sim_xela_server_source(cfg: dict, sim, rx, stack: ExitStack):
+def _sim_xela_server_source(cfg: RigConfig, sim, rx, stack: ExitStack):
     """A simulated XELA server on 127.0.0.1 (an ephemeral port) reading the simulated CAN bus, and our
     xela_server driver reading it; simulated time waits for the server's CAN reader too."""
     from drivers.xela_server import XelaServerSensors
     from mock.xela_server import SimXelaServer
 
-    t = cfg["tactile"]
-    server = SimXelaServer(rx, xela_layout(cfg), sim.clock, rate_hz=t["rate_hz"])
+    t = cfg.tactile
+    server = SimXelaServer(rx, xela_layout(cfg), sim.clock, rate_hz=t.rate_hz)
     server.start()
     stack.callback(server.stop)
     sim.xela.attach_reader(server.reader, name="xela-server-can")
-    return XelaServerSensors(server.url, t["server_sensors"], rate_hz=t["rate_hz"], clock=sim.clock,
-                             stale_ms=t["stale_ms"])
+    return XelaServerSensors(server.url, t.server_sensors, rate_hz=t.rate_hz, clock=sim.clock,
+                             stale_ms=t.stale_ms)
 
 
-def _sim_arm(cfg: dict, sim, stack: ExitStack):
+def _sim_arm(cfg: RigConfig, sim, stack: ExitStack):
     """[sim] arm = "inprocess": our driver over the simulated XArmAPI object (fast); "protocol": the installed
     xArm SDK over TCP to a simulated controller on a loopback address (mock.xarm_controller), so the SDK's own
     threads, waits and codes run."""
     from drivers.xarm import XArmDriver
 
-    mode = cfg["sim"].get("arm", "inprocess")
+    mode = cfg.sim.arm
     if mode == "inprocess":
         return XArmDriver(api=sim.arm_api, clock=sim.clock, **{**_arm_kwargs(cfg), "ip": "127.0.0.1"})
     if mode != "protocol":
@@ -221,18 +220,20 @@ def _sim_arm(cfg: dict, sim, stack: ExitStack):
     return XArmDriver(clock=sim.clock, **{**_arm_kwargs(cfg), "ip": controller.host})
 
 
-def _fill_sim_mount_calibration(cfg: dict) -> None:
-    """The simulated camera's mount, as a lab would measure it once on its rig: px/mm at the finger plane, the
-    gripper's centre column and the pad rows, in output-image pixels (from the renderer's camera model, the
-    crop and the resize). Only keys left at their "detect" defaults are filled in."""
+def with_sim_mount_calibration(cfg: RigConfig) -> RigConfig:
+    """The config with the simulated camera's mount, as a lab would measure it once on its rig: px/mm at the
+    finger plane, the gripper's centre column and the pad rows, in output-image pixels (from the renderer's
+    camera model, the crop and the resize). Only keys left at their "detect" defaults are filled in."""
     from mock.render import finger_layout
-    c, e = cfg["camera"], cfg["evidence"]
-    x, y, w, h = c["crop"]
-    sx, sy = c["out_width"] / w, c["out_height"] / h
-    lay = finger_layout(c["width"], c["height"], 0.0)
-    if not e["px_per_mm"]:
-        e["px_per_mm"] = round(lay.px_per_mm * sx, 4)
-    if not e["gripper_axis_x"]:
-        e["gripper_axis_x"] = round((lay.centre_u - x) * sx, 2)
-    if not e["pad_rows"]:
-        e["pad_rows"] = [round((lay.pad_top_v - y) * sy, 1), round((lay.pad_bottom_v - y) * sy, 1)]
+    c, e = cfg.camera, cfg.evidence
+    x, y, w, h = c.crop
+    sx, sy = c.out_width / w, c.out_height / h
+    lay = finger_layout(c.width, c.height, 0.0)
+    filled = {}
+    if not e.px_per_mm:
+        filled["px_per_mm"] = round(lay.px_per_mm * sx, 4)
+    if not e.gripper_axis_x:
+        filled["gripper_axis_x"] = round((lay.centre_u - x) * sx, 2)
+    if not e.pad_rows:
+        filled["pad_rows"] = [round((lay.pad_top_v - y) * sy, 1), round((lay.pad_bottom_v - y) * sy, 1)]
+    return cfg.replace(evidence=e.replace(**filled)) if filled else cfg

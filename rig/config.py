@@ -20,7 +20,8 @@ from pathlib import Path
 
 from drivers.config_section import ConfigError, Section, default_of, describe, setting
 from drivers.settings import ArmSettings, CameraSettings, GripperSettings, TactileSettings
-from protocols.settings import EvidenceSettings, ProtocolSettings, RecordingSettings, SafetySettings, check_reach
+from protocols.settings import (EvidenceSettings, ProtocolSettings, RecordingSettings, SafetySettings, TrialSettings,
+                                check_reach)
 
 __all__ = ["ConfigError", "RigConfig", "SimSettings", "defaults", "limit_rows", "load_config", "template_text"]
 
@@ -35,7 +36,8 @@ class SimSettings(Section):
                         "[0, 9223372036854775807]")
     catalog: str = setting("", "empty: mock/objects.toml")
     arm: str = setting("inprocess", '"inprocess": the driver over a simulated XArmAPI object; "protocol": the real '
-                                    'xArm SDK over TCP to a simulated controller (127.0.2.x)', ("inprocess", "protocol"))
+                                    'xArm SDK over TCP to a simulated controller (127.0.2.x)',
+                       ("inprocess", "protocol"))
     tactile: str = setting("can", '"can": the driver reads the simulated CAN bus; "xela_server": through a '
                                   'simulated XELA server', ("can", "xela_server"))
     faults: list[str] = setting([], 'rehearse faults, e.g. ["camera_unplug@lift+5"] (README: the simulated rig)')
@@ -72,18 +74,30 @@ class RigConfig:
         return cls(**{name: section.from_table(tables[name]) for name, section in known.items() if name in tables})
 
     def as_dict(self) -> dict:
+        """The config as TOML tables (what `rig config show` prints and meta.json keeps as "config")."""
         return {name: getattr(self, name).as_dict() for name in self.sections()}
+
+    def replace(self, **sections) -> "RigConfig":
+        """A copy with some sections replaced, checked like a new config."""
+        return dataclasses.replace(self, **sections)
+
+    def trial_settings(self) -> TrialSettings:
+        """The sections the protocols read (a grasp-lift trial, a collection, a calibration)."""
+        return TrialSettings(protocol=self.protocol, gripper=self.gripper, safety=self.safety,
+                             recording=self.recording, evidence=self.evidence, tactile=self.tactile,
+                             record=self.as_dict())
 
 
 def defaults() -> dict:
+    """The default config as TOML tables."""
     return RigConfig().as_dict()
 
 
-def load_config(path: str | Path | None = None) -> dict:
+def load_config(path: str | Path | None = None) -> RigConfig:
     """The effective config: defaults, then the file at `path` (if any); every key within its limits, else a
     ConfigError naming the file, the key and the allowed range."""
     if path is None:
-        return RigConfig().as_dict()
+        return RigConfig()
     path = Path(path)
     try:
         text = path.read_bytes().decode("utf-8")
@@ -99,7 +113,7 @@ def load_config(path: str | Path | None = None) -> dict:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
     try:
-        return RigConfig.from_tables(tables).as_dict()
+        return RigConfig.from_tables(tables)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
 

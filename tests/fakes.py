@@ -478,15 +478,14 @@ def make_rig(width_mm=60.0, critical_mm=50.0, speed=4.0, grasp_z=115.0) -> tuple
     return RigDevices(arm=arm, camera=cam, tactile=tac, clock=clock, backend="fake"), scene
 
 
-def fast_config(**overrides) -> dict:
-    """The rig defaults, shortened (20 mm lift at 50 mm/s) so a trial takes ~2 s of rig time."""
-    from rig.config import defaults
-    cfg = defaults()
-    p = cfg["protocol"]
-    p.update(pre_roll_s=0.1, settle_s=0.2, hold_s=0.1, lift_mm=20.0, lift_speed_mm_s=50.0, move_speed_mm_s=500.0,
-             approach_height_mm=20.0, motion_margin_s=2.0)
-    cfg["tactile"]["baseline_s"] = 0.05
+def fast_config(**overrides):
+    """The protocols' settings (protocols.settings.TrialSettings) of the rig defaults, shortened (20 mm lift at
+    50 mm/s) so a trial takes ~2 s of rig time; `section__key=value` overrides a key."""
+    from rig.config import RigConfig
+    tables = {"protocol": dict(pre_roll_s=0.1, settle_s=0.2, hold_s=0.1, lift_mm=20.0, lift_speed_mm_s=50.0,
+                               move_speed_mm_s=500.0, approach_height_mm=20.0, motion_margin_s=2.0),
+              "tactile": {"baseline_s": 0.05}}
     for dotted, value in overrides.items():
         section, key = dotted.split("__")
-        cfg[section][key] = value
-    return cfg
+        tables.setdefault(section, {})[key] = value
+    return RigConfig.from_tables(tables).trial_settings()

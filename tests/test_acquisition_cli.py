@@ -95,6 +95,8 @@ def test_collect_writes_labelled_synchronised_trials(tmp_path):
         truth = m["sim"]["grasp"]["slipped"]
         assert t.label == (0 if truth else 1)          # schedule label agrees with the simulator here
         assert t.evidence_label == t.label             # evidence from the recording agrees too
+        # the simulated camera's mount, filled into [evidence] when the rig is built, reached the evidence
+        assert m["config"]["evidence"]["px_per_mm"] > 0 and m["evidence"]["image_scale_source"] == "config"
         for key in ("format_version", "object", "trial", "commanded_width_mm", "critical_width_mm",
                     "evidence", "tactile_baseline", "devices", "config", "started_at", "software_version"):
             assert key in m

@@ -5,7 +5,7 @@ import pytest
 from drivers.settings import CameraSettings, GripperSettings
 from mock.catalog import CATEGORIES, CatalogError, load_catalog
 from protocols.settings import ProtocolSettings
-from rig.config import ConfigError, defaults, limit_rows, load_config, template_text
+from rig.config import ConfigError, RigConfig, defaults, limit_rows, load_config, template_text
 
 
 def test_shipped_catalog_meets_the_spec():
@@ -43,11 +43,11 @@ def test_any_catalog_in_the_form_works(tmp_path):
 
 def test_config_defaults_and_overrides(tmp_path):
     cfg = load_config()
-    assert cfg["protocol"]["lift_mm"] == 30.0 and cfg["gripper"]["max_opening_mm"] == 77.0
+    assert cfg.protocol.lift_mm == 30.0 and cfg.gripper.max_opening_mm == 77.0
     path = tmp_path / "rig.toml"
     path.write_text("[protocol]\nlift_mm = 25\n[tactile]\ncontroller_ids = [3, 4]\n")
     cfg = load_config(path)
-    assert cfg["protocol"]["lift_mm"] == 25.0 and cfg["tactile"]["controller_ids"] == [3, 4]
+    assert cfg.protocol.lift_mm == 25.0 and cfg.tactile.controller_ids == [3, 4]
 
 
 @pytest.mark.parametrize("body, message", [
@@ -92,7 +92,7 @@ def test_a_config_written_for_the_flat_template_still_loads(tmp_path):
     then, ints where floats are expected) loads to the same config."""
     path = tmp_path / "old.toml"
     path.write_text(OLD_TEMPLATE)
-    assert load_config(path) == defaults()
+    assert load_config(path) == RigConfig() and load_config(path).as_dict() == defaults()
 
 
 def test_sections_check_themselves_when_made(tmp_path):

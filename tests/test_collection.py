@@ -89,7 +89,7 @@ def test_out_of_limits_trials_are_kept_flagged_and_requeued(tmp_path):
     # a width that always fails is re-queued at most max_requeues times
     always = DropFrames({f"trial_{i:03d}" for i in range(10)})
     s2 = run_collection(devices, cfg, tmp_path / "b", INFO, always, widths=[55.0], seed=0)
-    assert s2["planned"] == 1 + cfg["recording"]["max_requeues"] and s2["usable"] == 0
+    assert s2["planned"] == 1 + cfg.recording.max_requeues and s2["usable"] == 0
 
 
 def test_clear_errors_for_missing_critical_width_and_bad_widths(tmp_path):

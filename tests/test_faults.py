@@ -23,7 +23,6 @@ from drivers.errors import TactileError
 from mock.catalog import load_catalog
 from protocols.hooks import ProtocolError
 from protocols.recorder import Recorder
-from protocols.settings import RecordingSettings
 from protocols.trial_files import PARTIAL_SUFFIX, TrialWriter
 from rig.bench.faults import collect_command, completed, kill_resume, orphans
 from rig.cli import main
@@ -255,7 +254,7 @@ def test_a_tactile_stream_lost_mid_trial_raises_and_a_lost_tail_breaks_the_verdi
     few loss bounds; one that falls silent just before the stop (too late for that) is `ended_silent`, out of
     limits, never ok."""
     devices, _ = make_rig(speed=5.0)
-    rec = Recorder(devices, RecordingSettings.from_table(fast_config()["recording"]))
+    rec = Recorder(devices, fast_config().recording)
     rec.start()
     devices.clock.sleep(0.3)
     devices.tactile.silent = True
@@ -267,7 +266,7 @@ def test_a_tactile_stream_lost_mid_trial_raises_and_a_lost_tail_breaks_the_verdi
     rec.stop()
 
     devices, _ = make_rig(speed=5.0)
-    rec = Recorder(devices, RecordingSettings.from_table(fast_config()["recording"]))
+    rec = Recorder(devices, fast_config().recording)
     rec.start()
     devices.clock.sleep(0.8)
     devices.tactile.silent = True

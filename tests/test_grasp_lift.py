@@ -60,7 +60,7 @@ def test_a_trial_is_committed_with_its_data_and_meta(tmp_path, width, expect_lab
     raw = trial.tactile_raw()
     assert raw["xyz"].shape[1:] == (4, 4, 3) and len(raw["t"]) > 2 * n
     first, last = trial.valid_frames
-    assert last - first + 1 >= cfg["recording"]["valid_frames_min"]
+    assert last - first + 1 >= cfg.recording.valid_frames_min
     phases = [r["phase"] for r in trial.frames]
     assert phases[first] == "lift" or "lift" not in phases[:first]
     order = [p for i, p in enumerate(phases) if i == 0 or phases[i - 1] != p]
@@ -70,17 +70,17 @@ def test_a_trial_is_committed_with_its_data_and_meta(tmp_path, width, expect_lab
     assert meta["sync"]["verdict"] == "ok" and meta["flags"] == []
     assert np.asarray(meta["tactile_baseline"]).shape == (2, 4, 4, 3)
     # the arm went back up to the approach pose, gripper open
-    assert devices.arm.pose()[2] == pytest.approx(cfg["protocol"]["grasp_pose"][2] + 20.0, abs=0.5)
+    assert devices.arm.pose()[2] == pytest.approx(cfg.protocol.grasp_pose[2] + 20.0, abs=0.5)
     assert devices.arm.gripper_mm() == pytest.approx(68.0, abs=0.5)
     zs = trial.column("z_mm")
-    assert zs.max() == pytest.approx(cfg["protocol"]["grasp_pose"][2] + cfg["protocol"]["lift_mm"], abs=1.0)
+    assert zs.max() == pytest.approx(cfg.protocol.grasp_pose[2] + cfg.protocol.lift_mm, abs=1.0)
     json.dumps(meta)
 
 
 def test_an_arm_error_mid_lift_stops_the_arm_and_leaves_no_completed_trial(tmp_path):
     class ArmFaultDuringLift(Hooks):
         def on_trial_start(self, ctx):
-            devices.arm.fault_above_z = cfg["protocol"]["grasp_pose"][2] + 10.0
+            devices.arm.fault_above_z = cfg.protocol.grasp_pose[2] + 10.0
     devices, scene = make_rig()
     cfg = fast_config()
     out = tmp_path / "box" / "trial_000"
@@ -93,7 +93,7 @@ def test_an_arm_error_mid_lift_stops_the_arm_and_leaves_no_completed_trial(tmp_p
     assert "ArmError" in (partial / "INCOMPLETE").read_text() and "lift" in (partial / "INCOMPLETE").read_text()
     assert not (partial / "meta.json").exists()
     z = devices.arm.pose()[2]
-    assert z < cfg["protocol"]["grasp_pose"][2] + 12.0          # stopped near the fault, not at the top
+    assert z < cfg.protocol.grasp_pose[2] + 12.0          # stopped near the fault, not at the top
 
 
 def test_ctrl_c_from_a_hook_during_the_lift_stops_the_arm(tmp_path):
@@ -119,7 +119,7 @@ def test_a_hook_stop_ends_the_lift_early_and_is_flagged(tmp_path):
     res = run_grasp_lift(devices, cfg, "box", 60.0, 45.0, tmp_path / "t", "trial_000", Reflex(),
                          labeler=_evidence_labeler)
     top = max(r["z_mm"] for r in res.recording.rows)
-    assert 120.0 < top < cfg["protocol"]["grasp_pose"][2] + cfg["protocol"]["lift_mm"] - 1.0
+    assert 120.0 < top < cfg.protocol.grasp_pose[2] + cfg.protocol.lift_mm - 1.0
     assert "stopped by hook" in res.meta["flags"] and any("hook stop" in e[1] for e in res.meta["events"])
 
 

@@ -2,8 +2,9 @@
 other module says SLIP or STABLE instead of writing 0 or 1 (or "slip"/"stable" for a label's name) by hand.
 
 Checked on the source, so a bare label literal fails CI: a comparison of something named *label* (or `lab`)
-with 0 or 1, a 0/1 stored under such a name, `1 if ... else 0` in a statement that names a label (or in a function named *label*), a 0/1 -> slip/stable
-table and `"stable" if ... else "slip"`. Other 0s and 1s (indices, counts, flags) are not labels and pass.
+with 0 or 1, a 0/1 stored under such a name or a constant named SLIP/STABLE, `1 if ... else 0` in a statement
+that names a label (or in a function named *label*), a 0/1 -> slip/stable table and `"stable" if ... else
+"slip"`. Other 0s and 1s (indices, counts, flags) are not labels and pass.
 """
 import ast
 import re

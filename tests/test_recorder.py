@@ -8,7 +8,6 @@ import pytest
 
 from drivers.drop_oldest import DropOldestQueue
 from protocols.recorder import Recorder
-from protocols.settings import RecordingSettings
 from protocols.sync_report import trial_report
 from tests.fakes import fast_config, make_rig
 
@@ -17,7 +16,7 @@ def _record(seconds=1.0, setup=None, mid=None, sub_size=None):
     devices, scene = make_rig(speed=5.0)
     cfg = fast_config()
     devices.clock.sleep(0.5)              # the devices stream (and buffer) before the trial starts
-    rec = Recorder(devices, RecordingSettings.from_table(cfg["recording"]))
+    rec = Recorder(devices, cfg.recording)
     sub = DropOldestQueue(sub_size) if sub_size else None
     if sub is not None:
         rec.listen(sub.put)
@@ -99,7 +98,7 @@ def test_listeners_get_every_frame_in_order_and_a_failing_one_is_dropped_not_the
         stop_late()                                   # stopped at once: hears at most the frame in flight
 
     devices, scene = make_rig(speed=5.0)
-    rec = Recorder(devices, RecordingSettings.from_table(fast_config()["recording"]))
+    rec = Recorder(devices, fast_config().recording)
     rec.listen(lambda item: seen.append((item.row["frame"], item.frame.image.shape)))
     rec.listen(bad)
     rec.start()
@@ -115,7 +114,7 @@ def test_listeners_get_every_frame_in_order_and_a_failing_one_is_dropped_not_the
 
 
 def test_sync_report_verdict_reasons():
-    limits = RecordingSettings.from_table(fast_config()["recording"])
+    limits = fast_config().recording
     ages = np.array([[1.0, -2.0], [3.0, 4.0], [12.0, 20.0]])
     rep = trial_report(fps=30.0, cam_seq=[0, 1, 3], cam_t_device_ms=[0.0, 33.3, 100.0], cam_t_host=[0, .033, .1],
                        driver_dropped=1, driver_overflowed=0, duplicates=0, tactile_age_ms=ages, n_sensors=2,

@@ -102,14 +102,14 @@ def _random_parts(backbone_name: str, seq_len: int = 13, image_size: str | None 
                         source=f"random cnn-mstcn + random {backbone_name}", pretrained=False)
 
 
-def _widths(spec, cfg: dict) -> list[float]:
+def _widths(spec, cfg) -> list[float]:
     """Alternate a stable and a slipping grasp around the object's critical opening."""
     pc = spec.critical_opening_mm()
-    lo, hi = 1.0, cfg["gripper"]["max_opening_mm"]
+    lo, hi = 1.0, cfg.gripper.max_opening_mm
     return [float(np.clip(pc - 4.0, lo, hi)), float(np.clip(pc + 3.0, lo, hi))]
 
 
-def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, threads: int | None,
+def run_config(rig, cfg, parts, mode: str, seconds: float, scratch: Path, threads: int | None,
                label: str, keep_frames: bool = False, isolation: str = "process",
                source=None, device: str = "cpu") -> tuple[BenchRow, list]:
     """Grasp-lift trials for `seconds` of recording with the monitor attached; returns the row and, with
@@ -126,7 +126,7 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
     worker = MonitorWorker(monitor, clock=rig.devices.clock, on_failure="stop")
     reflex = SlipReflex(worker, on_slip="log")
     hooks = combine(_Place(), reflex)
-    fps = float(cfg["camera"]["fps"])
+    fps = float(cfg.camera.fps)
     spec = rig.sim.world.obj
     widths = _widths(spec, cfg)
     size = getattr(monitor, "image_size", None)
@@ -138,8 +138,8 @@ def run_config(rig, cfg: dict, parts, mode: str, seconds: float, scratch: Path, 
         k = 0
         while row.seconds < seconds:
             out = scratch / label / f"trial_{k:03d}"
-            res = run_grasp_lift(rig.devices, cfg, spec.name, spec.width_mm, widths[k % 2], out, f"trial_{k:03d}",
-                                 hooks)
+            res = run_grasp_lift(rig.devices, cfg.trial_settings(), spec.name, spec.width_mm, widths[k % 2], out,
+                                 f"trial_{k:03d}", hooks)
             truth = rig.sim.world.truth(series=False)
             recs = worker.snapshot()
             summary = res.meta.get("monitor", {})
@@ -279,7 +279,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
                     for mode in modes:
                         print(f"bench monitor: {bb} {mode} ({isolation}): {seconds:g} s of recording ...", file=out,
                               flush=True)
-                        row, trials = run_config(rig, cfg, parts, mode, seconds, scratch, monitor_threads,
+                        row, trials = run_config(rig, rig.cfg, parts, mode, seconds, scratch, monitor_threads,
                                                  f"{bb}-{mode}-{isolation}", isolation=isolation, source=sources[bb],
                                                  device=device,
                                                  keep_frames=(mode == modes[0] and isolation == isolations[0]))
@@ -317,7 +317,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
                  f"{best_rate[t]:.1f} on {t}" for t in rates)
              + ". The rows' floor = the backbone's GFLOP per frame at the run's best rate.",
              f"Model: {model_note}.",
-             f"Simulated rig at real-time speed, object {object_used}, camera {cfg['camera']['fps']} Hz, "
+             f"Simulated rig at real-time speed, object {object_used}, camera {cfg.camera.fps} Hz, "
              f"grasp-lift trials recorded to "
              f"JPEG while the monitor runs ({seconds:g} s of recording per row; bench took "
              f"{time.monotonic() - t0:.0f} s).", "",

@@ -27,7 +27,7 @@ def check_data_dir(path: str | Path) -> Path:
     return path
 
 
-def resolve_object(args, cfg: dict, data_dir: Path):
+def resolve_object(args, cfg, data_dir: Path):
     """(ObjectInfo, catalog spec or None). On the simulated rig the catalog describes the object and the
     registry keeps its calibration; on hardware the registry (or --width-mm) describes it."""
     name = args.object

@@ -51,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
         bar = ProgressBar(f"calibrate {info.name}", args.max_attempts, quiet=args.quiet)
         try:
             with arm_stopped_after(built.devices.arm):
-                result = calibrate(built.devices, cfg, data_dir, info, combine(rig_hooks(built, args.yes), view),
+                result = calibrate(built.devices, built.cfg.trial_settings(), data_dir, info,
+                                   combine(rig_hooks(built, args.yes), view),
                                    judge=args.judge, tolerance=args.tolerance, max_attempts=args.max_attempts,
                                    progress=bar, ask=_ask if args.judge == "ask" else None)
         finally:

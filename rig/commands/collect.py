@@ -124,9 +124,9 @@ def run(args: argparse.Namespace) -> int:
     if info.critical_width_mm is None:
         raise UserError(f"object '{info.name}' has no critical width yet: run "
                         f"`rig calibrate-critical-width --object {info.name}{' --mock' if args.mock else ''}` first")
-    widths = parse_widths(args.widths, cfg["gripper"]["max_opening_mm"]) if args.widths else None
+    widths = parse_widths(args.widths, cfg.gripper.max_opening_mm) if args.widths else None
     try:
-        planned, _ = plan_widths(cfg, info, args.trials, widths)       # validates before anything is written
+        planned, _ = plan_widths(cfg.trial_settings(), info, args.trials, widths)   # checked before anything is written
     except ValueError as exc:
         raise UserError(str(exc)) from None
     manifest = data_dir / info.name / MANIFEST
@@ -151,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
         bar = ProgressBar(f"collect {info.name}", len(planned), quiet=args.quiet)
         try:
             with arm_stopped_after(built.devices.arm):
-                summary = run_collection(built.devices, cfg, data_dir, info, hooks,
+                summary = run_collection(built.devices, built.cfg.trial_settings(), data_dir, info, hooks,
                                          trials=args.trials, widths=widths, resume=args.resume, progress=bar)
         finally:
             bar.close()

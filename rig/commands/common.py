@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rig.config import load_config
+from rig.config import RigConfig, load_config
 from rig.errors import UserError
 from rig.sim_faults import FaultSpecError, parse_faults
 
@@ -25,13 +25,13 @@ def add_rig_args(p: argparse.ArgumentParser, data: bool = True, object_arg: bool
         p.add_argument("--object", default=None, metavar="NAME", help="object name")
 
 
-def load_cfg_from_args(args) -> dict:
+def load_cfg_from_args(args) -> RigConfig:
     cfg = load_config(args.config)
-    if getattr(args, "objects", None):
-        cfg["sim"]["catalog"] = args.objects
-    cfg["sim"]["faults"] = list(cfg["sim"]["faults"]) + list(getattr(args, "fault", None) or [])
+    sim = cfg.sim.replace(catalog=getattr(args, "objects", None) or cfg.sim.catalog,
+                          faults=list(cfg.sim.faults) + list(getattr(args, "fault", None) or []))
+    cfg = cfg.replace(sim=sim)
     try:
-        faults = parse_faults(cfg["sim"]["faults"], cfg["sim"]["arm"])
+        faults = parse_faults(sim.faults, sim.arm)
     except FaultSpecError as exc:
         raise UserError(str(exc)) from None
     if faults and not getattr(args, "mock", True):         # (sim-collect has no --mock: it is simulated)
@@ -44,12 +44,12 @@ def sim_speed_from_args(args):
     return parse_sim_speed(args.sim_speed)
 
 
-def load_catalog_from_cfg(cfg: dict):
+def load_catalog_from_cfg(cfg: RigConfig):
     from mock.catalog import load_catalog
-    return load_catalog(cfg["sim"]["catalog"] or None)
+    return load_catalog(cfg.sim.catalog or None)
 
 
-def resolve_object_spec(args, cfg: dict, required: bool = True):
+def resolve_object_spec(args, cfg: RigConfig, required: bool = True):
     """The catalog entry for --object on the simulated rig (None when not given and not required)."""
     name = getattr(args, "object", None)
     if name is None:
@@ -59,16 +59,16 @@ def resolve_object_spec(args, cfg: dict, required: bool = True):
     catalog = load_catalog_from_cfg(cfg)
     if name not in catalog:
         close = sorted(catalog)[:8]
-        raise UserError(f"unknown object '{name}' in the catalog {cfg['sim']['catalog'] or 'mock/objects.toml'} "
+        raise UserError(f"unknown object '{name}' in the catalog {cfg.sim.catalog or 'mock/objects.toml'} "
                         f"(known: {', '.join(close)}{', ...' if len(catalog) > 8 else ''})")
     spec = catalog[name]
-    check_fits_gripper(name, spec.width_mm, cfg, f"the catalog {cfg['sim']['catalog'] or 'mock/objects.toml'}")
+    check_fits_gripper(name, spec.width_mm, cfg, f"the catalog {cfg.sim.catalog or 'mock/objects.toml'}")
     return spec
 
 
-def check_fits_gripper(name: str, width_mm: float, cfg: dict, where: str) -> None:
+def check_fits_gripper(name: str, width_mm: float, cfg: RigConfig, where: str) -> None:
     """Every command that grasps refuses an object the open gripper cannot reach around, before anything moves."""
-    top = cfg["gripper"]["max_opening_mm"]
+    top = cfg.gripper.max_opening_mm
     if not 0 < width_mm <= top:
         raise UserError(f"object '{name}' is {width_mm:g} mm wide ({where}): outside the gripper's usable range "
                         f"(0, {top:g}] mm ([gripper] max_opening_mm); choose another object or fix its width")

@@ -38,7 +38,7 @@ def _init(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    print(json.dumps(load_config(args.config), indent=2))
+    print(json.dumps(load_config(args.config).as_dict(), indent=2))
     return 0
 
 

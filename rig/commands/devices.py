@@ -122,7 +122,7 @@ def _verdict(rates) -> str:
     return ("verdict: " + "; ".join(bad)) if bad else ""
 
 
-def _run_hardware(cfg: dict, args) -> int:
+def _run_hardware(cfg, args) -> int:
     """Probe each device on its own so that one missing device does not hide the others."""
     from drivers.clock import HOST_CLOCK
     from drivers.realsense import list_cameras
@@ -148,7 +148,7 @@ def _run_hardware(cfg: dict, args) -> int:
         problems += 1
         print(f"camera    MISSING: {exc}")
     try:
-        tac = open_tactile(cfg["tactile"], HOST_CLOCK)       # CAN, a replayed capture or XELA's server
+        tac = open_tactile(cfg.tactile.as_dict(), HOST_CLOCK)       # CAN, a replayed capture or XELA's server
         tac.start()
         try:
             HOST_CLOCK.sleep(min(args.seconds, 2.0))

@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
                            device=args.device)
     if monitor.pretrained is False:
         print("note: the run's backbone is randomly initialised: p(slip) reflects no ImageNet features")
-    video = MonitorVideo(args.video, cfg["camera"]["fps"], monitor.threshold) if args.video else None
+    video = MonitorVideo(args.video, cfg.camera.fps, monitor.threshold) if args.video else None
     spec = resolve_object_spec(args, cfg, required=False) if args.mock else None
     with open_view(args) as view, \
             build_rig(cfg, mock=args.mock, object_spec=spec, sim_speed=sim_speed_from_args(args)) as rig:
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         if view is not None:
             view.watch_monitor(worker)
         try:
-            summary = run_live(rig.devices, cfg, worker, args.seconds, video=video, hooks=view)
+            summary = run_live(rig.devices, rig.cfg, worker, args.seconds, video=video, hooks=view)
         finally:
             worker.stop()
     lat = summary.get("latency_ms_p95")

@@ -17,14 +17,14 @@ def check_seconds(seconds: float) -> None:
 
 
 @contextmanager
-def configured_bus(cfg: dict):
+def configured_bus(cfg):
     """(bus, clock) of the [tactile] bus; a replayed file with interface = "replay"."""
-    t = cfg["tactile"]
-    if t["interface"] == "xela_server":
+    t = cfg.tactile
+    if t.interface == "xela_server":
         raise UserError("[tactile] interface = \"xela_server\" reads XELA's server, not a CAN bus: these commands "
                         "need the CAN bus the server reads (set interface and channel to it), or --mock")
-    channel = t["file"] if t["interface"] == "replay" else t["channel"]
-    bus = open_bus(t["interface"], channel, bitrate=t["bitrate"], tty_baudrate=t["tty_baudrate"])
+    channel = t.file if t.interface == "replay" else t.channel
+    bus = open_bus(t.interface, channel, bitrate=t.bitrate, tty_baudrate=t.tty_baudrate)
     try:
         yield bus, HOST_CLOCK
     finally:
@@ -32,21 +32,20 @@ def configured_bus(cfg: dict):
 
 
 @contextmanager
-def simulated_bus(cfg: dict):
+def simulated_bus(cfg):
     """(bus, clock): the simulated sensors' frames in the configured layout, on simulated time."""
     from mock.catalog import load_catalog
     from mock.sim_xela import SimXela, virtual_bus_pair
     from mock.simclock import SimClock
     from mock.world import World
 
-    t = cfg["tactile"]
-    layout = XelaLayout.from_config(t)
-    catalog = load_catalog(cfg["sim"]["catalog"] or None)
-    clock = SimClock(speed=cfg["sim"]["speed"])
-    world = World(next(iter(catalog.values())), clock, f_max_n=cfg["gripper"]["force_limit_n"],
-                  seed=cfg["sim"]["seed"])
+    t = cfg.tactile
+    layout = XelaLayout.from_config(t.as_dict())
+    catalog = load_catalog(cfg.sim.catalog or None)
+    clock = SimClock(speed=cfg.sim.speed)
+    world = World(next(iter(catalog.values())), clock, f_max_n=cfg.gripper.force_limit_n, seed=cfg.sim.seed)
     tx, rx = virtual_bus_pair()
-    sim = SimXela(world, clock, tx, layout=layout, rate_hz=t["rate_hz"], seed=cfg["sim"]["seed"])
+    sim = SimXela(world, clock, tx, layout=layout, rate_hz=t.rate_hz, seed=cfg.sim.seed)
     world.start()
     world.place_object()
     sim.start()

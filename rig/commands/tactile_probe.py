@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
             report = probe_bus(bus, args.seconds, clock, wall_limit_s=wall_limit(clock, args.seconds),
                                pressed=pressed)
     print(report.format())
-    t = cfg["tactile"]
+    t = cfg.tactile.as_dict()
     print(f"configured: {XelaLayout.from_config(t).describe()}" if _layout_ok(t) else
           "configured: the [tactile] layout in the config is invalid")
     return 0 if report.ids else 1          # nothing heard: let scripts notice

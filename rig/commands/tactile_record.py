@@ -27,7 +27,7 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     check_seconds(args.seconds)
     cfg = load_config(args.config)
-    if cfg["tactile"]["interface"] == "replay" and not args.mock:
+    if cfg.tactile.interface == "replay" and not args.mock:
         raise UserError("[tactile] interface = \"replay\" already plays a capture: copy the file instead")
     with (simulated_bus(cfg) if args.mock else configured_bus(cfg)) as (bus, clock):
         summary = record_bus(bus, args.out, args.seconds, clock, wall_limit_s=wall_limit(clock, args.seconds))

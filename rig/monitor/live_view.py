@@ -16,7 +16,6 @@ from drivers.drop_oldest import DropOldestQueue
 from drivers.errors import DeviceError
 from protocols.hooks import TrialContext
 from protocols.recorder import Recorder
-from protocols.settings import RecordingSettings
 from rig.monitor.reflex import SlipReflex, tactile_from_live
 from rig.monitor.worker import FrameRecord, MonitorWorker, percentile
 
@@ -101,7 +100,7 @@ class TerminalView:
         self.out.flush()
 
 
-def run_live(devices, cfg: dict, worker: MonitorWorker, seconds: float | None, *, video=None, out=None,
+def run_live(devices, cfg, worker: MonitorWorker, seconds: float | None, *, video=None, out=None,
              refresh_s: float = 0.25, window_s: float = 5.0, stop_when=None, hooks=None) -> dict:
     """Stream the rig through a Recorder into the monitor for `seconds` of rig time (None: until Ctrl-C),
     redrawing the view; with `video` (a MonitorVideo) write every recorded frame with the latest decision;
@@ -110,10 +109,10 @@ def run_live(devices, cfg: dict, worker: MonitorWorker, seconds: float | None, *
     try:                                   # the baseline from the last trial, or one taken now (no contact)
         devices.tactile.baseline()
     except DeviceError:
-        devices.tactile.record_baseline(cfg["tactile"]["baseline_s"])
+        devices.tactile.record_baseline(cfg.tactile.baseline_s)
     reflex = SlipReflex(worker, on_slip="log")
     view = TerminalView(out)
-    rec = Recorder(devices, RecordingSettings.from_table(cfg["recording"]), writer=None, keep_gray=False)
+    rec = Recorder(devices, cfg.recording, writer=None, keep_gray=False)
     ctx = TrialContext(object="live", trial_label="live", commanded_width_mm=0.0, backend=devices.backend)
     ctx.recorder = rec
     vid_sub = DropOldestQueue(8) if video is not None else None
