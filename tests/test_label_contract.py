@@ -64,8 +64,9 @@ def label_literals(source: str) -> list[str]:
     for stmt in ast.walk(tree):
         if not isinstance(stmt, ast.stmt):
             continue
-        own = " ".join(ast.unparse(c) for c in ast.iter_child_nodes(stmt) if not isinstance(c, ast.stmt)).lower()
-        about_labels = "label" in own or id(stmt) in in_label_function
+        def about_labels():
+            own = (ast.unparse(c) for c in ast.iter_child_nodes(stmt) if not isinstance(c, ast.stmt))
+            return id(stmt) in in_label_function or any("label" in text.lower() for text in own)
         for node in _own_nodes(stmt):
             if isinstance(node, ast.Compare):
                 sides = [node.left, *node.comparators]
@@ -75,7 +76,7 @@ def label_literals(source: str) -> list[str]:
                         hit(node)
             elif isinstance(node, ast.IfExp):
                 branches = (node.body, node.orelse)
-                if all(_is_01(b) for b in branches) and about_labels:
+                if all(_is_01(b) for b in branches) and about_labels():
                     hit(node)
                 elif _name_strings(branches) == NAMES:
                     hit(node)
@@ -84,7 +85,7 @@ def label_literals(source: str) -> list[str]:
                 if pairs and all(_is_01(k) for k, _ in pairs) and _name_strings(node.values) == NAMES:
                     hit(node)
                 for k, v in pairs:
-                    if k is not None and _names_a_label(k) and _is_01(v):
+                    if k is not None and _is_01(v) and _names_a_label(k):
                         hit(node)
             elif isinstance(node, (ast.List, ast.Tuple, ast.Set)):
                 if len(node.elts) == 2 and _name_strings(node.elts) == NAMES:
