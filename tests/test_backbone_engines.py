@@ -56,7 +56,7 @@ def test_openvino_with_each_hint_matches_eager(setup):
 
 def test_the_jit_frozen_variant_matches_eager(setup, monkeypatch):
     bb, example, frames, ref, _ = setup
-    monkeypatch.setattr("rig.models.onnx_backend.export_onnx", lambda *a: None)   # torch's variants only
+    monkeypatch.setattr("rig.monitor.streaming.export_onnx", lambda *a: None)   # torch's variants only
     cands = dict(_runner_candidates(bb, example, "fastest"))
     assert sorted(cands) == ["channels_last fp32", "channels_last+jit-frozen fp32", "eager fp32"]
     assert _max_diff(cands["channels_last+jit-frozen fp32"], frames, ref) <= 1e-4
