@@ -18,7 +18,7 @@ FORBIDDEN = {
     "protocols": {"rig", "mock"},
     "rig/models": {"protocols"},
 }
-SHELL = {"__init__", "cli", "config", "config_limits", "build", "app_hooks", "errors", "log_setup", "signals",
+SHELL = {"__init__", "cli", "config", "build", "app_hooks", "errors", "log_setup", "signals",
          "sim_faults"}
 ROOMS = {"commands", "learning", "models", "monitor", "bench", "exports", "importers"}
 USER_FACING = {"rig.cli", "rig.commands", "rig.bench"}
