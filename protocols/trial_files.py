@@ -26,7 +26,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import functools
-import io
 import json
 import os
 import shutil
