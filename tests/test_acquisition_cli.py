@@ -192,3 +192,14 @@ def test_collect_with_the_monitor_in_its_own_process(tmp_path, capsys):
         assert rows[0].startswith("frame,") and len(rows) > 10
         assert t.meta["monitor"]["isolation"] == "process" and not t.meta["monitor"]["failed"]
         assert "slip if p>=0.9 x2" in t.meta["monitor"]["model"]
+
+
+def test_a_collection_with_nothing_usable_exits_1_with_one_line():
+    from rig.commands.collect import collection_exit
+    base = {"planned": 3, "complete": 3, "missing": [], "usable": 2}
+    assert collection_exit(base) == (0, None)
+    assert collection_exit({**base, "complete": 2, "missing": ["trial_002"]}) == (1, None)
+    code, line = collection_exit({**base, "usable": 0})
+    assert code == 1 and "no usable trial" in line and "3 completed trials were flagged" in line
+    assert "\n" not in line
+

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from protocols.collection import MANIFEST, check_resumable, plan_widths, read_manifest, run_collection
 from protocols.hooks import combine
@@ -160,5 +161,19 @@ def run(args: argparse.Namespace) -> int:
     print_summary(summary)
     if args.monitor:
         print_monitor_summary(summary, data_dir / info.name)
-    ok = summary["complete"] == summary["planned"] and not summary["missing"]
-    return 0 if ok else 1
+    code, problem = collection_exit(summary)
+    if problem:
+        print(f"rig: {problem}", file=sys.stderr)
+    return code
+
+
+def collection_exit(summary: dict) -> tuple[int, str | None]:
+    """The exit status of a collection and the one line that explains a failure: 1 when trials are missing,
+    and 1 when every completed trial was flagged (a collection with nothing usable must not look like a
+    success to a script that runs it), else 0."""
+    if summary["complete"] != summary["planned"] or summary["missing"]:
+        return 1, None                      # the summary above already lists what is missing
+    if summary["complete"] and not summary["usable"]:
+        return 1, (f"no usable trial: all {summary['complete']} completed trials were flagged (see the flags "
+                   f"column); fix what the flags name, then collect again")
+    return 0, None
