@@ -31,21 +31,41 @@ PAD_CENTER_ROW = 300
 
 
 class FastClock:
-    """A rig clock running `speed` times faster than the wall clock."""
+    """A rig clock running `speed` times faster than the wall clock, that waits for a reader left behind.
 
-    def __init__(self, speed: float = 5.0):
+    Like the simulator's clock (mock/simclock.py), it never leads a stream's reader thread by more than
+    `max_lead_s`: a reader the machine starved would otherwise find its samples overwritten in the fake's
+    bounded buffer, or see the routine run ahead of its frames, only because the test ran on a loaded machine.
+    While a reader is behind, time holds and then runs on from where it held (a slow machine makes a test take
+    longer but never changes what it records)."""
+
+    def __init__(self, speed: float = 5.0, max_lead_s: float = 0.25):
         self.speed = speed
-        self._t0 = time.monotonic()
+        self.max_lead_s = max_lead_s
+        self._lock = threading.Lock()
+        self._wall0, self._t0, self._last = time.monotonic(), 0.0, 0.0
+        self._readers: list = []           # probes: the due time of a reader's next unread sample, or None
+
+    def add_reader(self, probe) -> None:
+        self._readers.append(probe)
 
     def now(self) -> float:
-        return (time.monotonic() - self._t0) * self.speed
+        with self._lock:
+            wall = time.monotonic()
+            t = self._t0 + (wall - self._wall0) * self.speed
+            behind = [due for due in (probe() for probe in self._readers) if due is not None]
+            if behind and t > min(behind) + self.max_lead_s:
+                t = max(self._last, min(behind) + self.max_lead_s)
+                self._wall0, self._t0 = wall, t             # hold here; run on from here once it caught up
+            self._last = t = max(t, self._last)
+            return t
 
     def sleep(self, seconds: float) -> None:
-        if seconds > 0:
-            time.sleep(seconds / self.speed)
+        self.sleep_until(self.now() + seconds)
 
     def sleep_until(self, t: float) -> None:
-        self.sleep(t - self.now())
+        while (left := t - self.now()) > 0:
+            time.sleep(max(left / self.speed, 0.0005))
 
 
 @dataclass
@@ -308,6 +328,20 @@ class FakeArm:
         return DeviceInfo(kind="arm", model="fake xArm 7", serial="FAKE-ARM", sdk="none")
 
 
+def _note_reader(device) -> None:
+    """A stream read from a thread of its own (the recorder's reader threads) holds the clock back while that
+    thread lives; the routine's own reads (a tactile baseline) come from the main thread and do not. Noted
+    after a read found the buffer, so a reader starts from what the buffer still holds."""
+    if threading.current_thread() is not threading.main_thread():
+        device._reader = threading.current_thread()
+
+
+def _next_unread(t0, reader, due) -> float | None:
+    if t0 is None or reader is None or not reader.is_alive():
+        return None
+    return due()
+
+
 class FakeCamera:
     """ColorCamera: frame k due at k / fps on the clock; a bounded virtual buffer overflows while nobody reads."""
 
@@ -320,12 +354,18 @@ class FakeCamera:
         self._k = 0
         self._drop = 0
         self._t0 = None
+        self._reader: threading.Thread | None = None
+        self.clock.add_reader(self._reader_at)
 
     def start(self):
         self._t0 = self.clock.now()
 
     def stop(self):
         self._t0 = None
+
+    def _reader_at(self):
+        """The due time of the next unread frame while a reader thread of its own (the recorder's) is alive."""
+        return _next_unread(self._t0, self._reader, lambda: self._due(self._k))
 
     def drop_next(self, n: int) -> None:
         """The device skips `n` frame numbers (a real gap the recorder must count)."""
@@ -348,6 +388,7 @@ class FakeCamera:
             self._stats.dropped += self._drop
             self._k += self._drop
             self._drop = 0
+        _note_reader(self)
         due = self._due(self._k)
         if due > now + timeout_s:
             self.clock.sleep(timeout_s)
@@ -390,12 +431,18 @@ class FakeTactile:
         self._baseline = np.zeros((2, 4, 4, 3))
         self._drop_taxels = 0
         self.silent = False
+        self._reader: threading.Thread | None = None
+        self.clock.add_reader(self._reader_at)
 
     def start(self):
         self._t0 = self.clock.now()
 
     def stop(self):
         self._t0 = None
+
+    def _reader_at(self):
+        """The due time of the next unread reading while a reader thread of its own is alive and the bus sends."""
+        return None if self.silent else _next_unread(self._t0, self._reader, lambda: self._due(self._n))
 
     def drop_taxels(self, n: int) -> None:
         """The next `n` readings each miss 3 taxel frames."""
@@ -416,6 +463,7 @@ class FakeTactile:
             skip = newest - self._n - self.buffer + 1
             self._n += skip
             self._stats[0].overflowed += skip
+        _note_reader(self)
         due = self._due(self._n)
         if due > now + timeout_s:
             self.clock.sleep(timeout_s)
