@@ -3,6 +3,8 @@ counting, backlog discarded, a drop-oldest queue listening to it and frame liste
 recording; sync report limits."""
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -22,8 +24,12 @@ def _record(seconds=1.0, setup=None, mid=None, sub_size=None):
         rec.listen(sub.put)
     if setup:
         setup(devices)
+    streaming = threading.Event()         # a frame paired with a reading of each sensor: both readers read
+    stop_watching = rec.listen(lambda item: streaming.set() if all(s is not None for s in item.tactile) else None)
     rec.start()
-    devices.clock.sleep(seconds / 2)
+    assert streaming.wait(timeout=30.0), "the recorder read no frame paired with both sensors"
+    stop_watching()
+    devices.clock.sleep(seconds / 2)      # what `mid` does comes after the readers' first samples, as it means
     if mid:
         mid(devices, rec)
     devices.clock.sleep(seconds / 2)
