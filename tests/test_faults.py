@@ -100,6 +100,35 @@ def _assert_complete(obj: Path, trials: int) -> None:
         assert len(list((obj / name / "color").glob("*.jpg"))) == m["n_frames"]
 
 
+# The first collection of the one-writer test, held at two moments the test releases or ends: before its first
+# trial (the object placement) until the release file exists, so that it surely holds the lock while the refused
+# processes start, however slow the machine; and in the second trial's recording (a hook with frame 10 in hand)
+# until SIGTERM ends it, so that the signal surely lands mid-trial. Each hold is bounded.
+HELD_COLLECTION = """
+import sys, time
+from pathlib import Path
+import rig.app_hooks
+from rig.cli import main
+
+release, HOLD_S = Path(sys.argv[1]), 120.0
+placed = rig.app_hooks.SimHooks.place_object
+
+def place_object(self, object, trial_label):
+    deadline = time.monotonic() + HOLD_S
+    while trial_label == "trial_000" and not release.exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    placed(self, object, trial_label)
+
+def on_frame(self, ctx, row):
+    deadline = time.monotonic() + HOLD_S
+    while ctx.trial_label == "trial_001" and row["frame"] >= 10 and time.monotonic() < deadline:
+        time.sleep(0.02)
+
+rig.app_hooks.SimHooks.place_object, rig.app_hooks.SimHooks.on_frame = place_object, on_frame
+sys.exit(main(sys.argv[2:]))
+"""
+
+
 def test_one_writer_per_object_and_sigterm_stops_cleanly(tmp_path, capsys):
     """Two `--resume` on one object: the second refuses in one line naming the first's PID (so does a
     calibration, and a TrialWriter of this process over the running trial's .partial); then SIGTERM mid-trial:
@@ -107,9 +136,10 @@ def test_one_writer_per_object_and_sigterm_stops_cleanly(tmp_path, capsys):
     committed trial was written by one process, never by a refused one."""
     data, config = _setup(tmp_path)
     obj = data / OBJECT
+    release = tmp_path / "release"
     cmd = collect_command(data, OBJECT, 2, config, None)
-    # The first in real time, so that it is still running when the two refused processes have started.
-    first = subprocess.Popen([a if a != "max" else "1" for a in cmd], cwd=ROOT, stdout=subprocess.DEVNULL,
+    first = subprocess.Popen([sys.executable, "-c", HELD_COLLECTION, str(release)]
+                             + [a if a != "max" else "1" for a in cmd[3:]], cwd=ROOT, stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         _wait_for(lambda: (obj / ".session.lock").is_file() and (obj / ".session.lock").read_text().strip()
@@ -125,6 +155,7 @@ def test_one_writer_per_object_and_sigterm_stops_cleanly(tmp_path, capsys):
             assert len(lines) == 1 and f"PID {first.pid}" in lines[0] and "another rig process" in lines[0], lines
         assert first.poll() is None, "the first collection ended before the refusals could be checked"
         assert (obj / ".session.lock").read_text().strip() == str(first.pid)
+        release.touch()
 
         # The running trial's .partial is the holder's: another writer may not replace it.
         _wait_for(lambda: len(list((obj / "trial_001.partial" / "color").glob("*.jpg"))) >= 10, first,
