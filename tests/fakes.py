@@ -37,9 +37,11 @@ class FastClock:
     `max_lead_s`: a reader the machine starved would otherwise find its samples overwritten in the fake's
     bounded buffer, or see the routine run ahead of its frames, only because the test ran on a loaded machine.
     While a reader is behind, time holds and then runs on from where it held (a slow machine makes a test take
-    longer but never changes what it records)."""
+    longer but never changes what it records). The lead is a few tactile periods: a stall of the whole process
+    (a loaded machine) then moves the clock only that far past the readers' next samples, so the routine still
+    sees a hook's stop or an arm fault within a few millimetres of lift, as on a quiet machine."""
 
-    def __init__(self, speed: float = 5.0, max_lead_s: float = 0.25):
+    def __init__(self, speed: float = 5.0, max_lead_s: float = 0.02):
         self.speed = speed
         self.max_lead_s = max_lead_s
         self._lock = threading.Lock()
