@@ -94,8 +94,7 @@ class XArmLink:
             return fn(*args, **kwargs)
         job = self._calls.submit(fn, args, kwargs)
         if not job.done.wait(max(deadline - time.monotonic(), 0.0)):
-            exc = ArmCommTimeout(f"xArm {what}: no reply from the controller at {self.ip} within "
-                                 f"{self.command_timeout_s:g} s: check the controller and the cable", code=3)
+            exc = self.no_reply(what)
             exc.pending = job.done              # set once the abandoned SDK call has returned
             raise exc
         if job.error is not None:
@@ -277,6 +276,14 @@ class XArmLink:
         return GripperError(f"xArm gripper fault during {what} (code {code}: {code_meaning(code or 102)}; "
                             f"{detail}): run enable() to clean and re-enable it", code=code)
 
+    def no_reply(self, what: str) -> ArmCommTimeout:
+        """A controller that did not answer in time. One error, whichever timeout saw it first: our own deadline
+        on the abandoned call, or the SDK's reply timeout (code 3) when its call returned before we looked (the
+        two run out together; which one a loaded machine lets through first is chance)."""
+        return ArmCommTimeout(f"xArm {what}: no reply from the controller at {self.ip} within "
+                              f"{self.command_timeout_s:g} s (code 3: {code_meaning(3)}): check the controller "
+                              f"and the cable", code=3)
+
     def raise_for(self, code: int, what: str) -> None:
         """Turn a non-zero SDK code into the matching ArmError (controller errors are read fresh, except after a
         reply timeout: asking a controller that did not answer again would only double the wait)."""
@@ -286,8 +293,7 @@ class XArmLink:
             raise ArmNotConnected(f"xArm {what} failed: not connected (code -1): check the cable, then call "
                                   f"reconnect()", code=-1)
         if code == 3:
-            raise ArmCommTimeout(f"xArm {what}: the controller did not reply (code 3: {code_meaning(3)}) within "
-                                 f"{self.command_timeout_s:g} s: check the controller and the cable", code=3)
+            raise self.no_reply(what)
         if code == 102 or code == 103:
             raise self.gripper_exception(what, code)
         err, _ = self.fresh_errors()
