@@ -316,6 +316,15 @@ def _scene(width: int, height: int, model: CameraModel, marker_xy) -> _Scene:
     return _SCENES.get_or(key, lambda: _Scene(width, height, model, marker_xy))
 
 
+def prepare_scene(width: int, height: int, model: CameraModel, object_xy) -> None:
+    """Build the caches that the frames of this resolution and view render from, now, in the caller's thread.
+
+    Built on the first frame instead, they would be built inside the simulated clock's thread, which holds
+    simulated time for as long as they take; on a loaded machine that is long enough for a reader waiting on
+    that clock to take the simulation for stopped."""
+    _scene(width, height, model, object_xy)
+
+
 # ---------------------------------------------------------------------------------------- the object
 
 

@@ -32,7 +32,7 @@ from drivers.errors import CameraError
 from drivers.realsense import RealSenseCamera
 from drivers.realsense_sdk import COLOR_SENSOR_NAME, load_pyrealsense2
 from drivers.types import ColorCamera, ColorFrame, DeviceInfo, StreamStats
-from mock.render import CAMERA, CameraModel, render_eye_in_hand
+from mock.render import CAMERA, CameraModel, prepare_scene, render_eye_in_hand
 from mock.simclock import SimClock
 from mock.world import World
 
@@ -101,6 +101,7 @@ class _SimSource:
     # ----------------------------------------------------------------------------------------- the task
     def _start_task(self) -> None:
         if self._task is None:
+            prepare_scene(self.width, self.height, self.model, self.world.geometry.object_xy)
             self._task = self.clock.every(1.0 / self.fps, self._tick, name=f"camera {self.serial}")
 
     def _stop_task(self) -> None:
