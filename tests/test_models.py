@@ -274,3 +274,24 @@ def test_relative_inputs_pair_each_frame_with_its_change_since_the_window_start(
         shifted = net(vis + 5.0, tac + 5.0)          # a constant offset has no change: only the absolute half moves
         assert base.shape == (2, 2) and not torch.allclose(base, shifted)
         assert torch.allclose(net.step_logits(vis[0], tac[0]), base[0], atol=1e-6)
+
+
+def test_agree_fusion_says_slip_only_where_the_tactile_head_agrees():
+    spec = model_spec("cnn-mstcn", "both", visual_dim=24, n_sensors=2, fusion="agree")
+    model = build_model(spec).eval()
+    v, t = _inputs(spec, 4, 13)
+    fused, tactile = model(v, t, heads=True)
+    p_slip = torch.softmax(model(v, t), dim=1)[:, 0]
+    expect = torch.minimum(torch.softmax(fused, 1)[:, 0], torch.softmax(tactile, 1)[:, 0])
+    assert torch.allclose(p_slip, expect, atol=1e-6)
+    # The tactile head never reads the camera: a camera change moves only the fused head.
+    v2 = v + 5.0
+    fused2, tactile2 = model(v2, t, heads=True)
+    assert torch.equal(tactile2, tactile) and not torch.allclose(fused2, fused)
+    # The default keeps one head (the paper's fusion); "agree" needs both modalities.
+    plain = build_model(model_spec("cnn-mstcn", "both", visual_dim=24))
+    assert len(plain(v, t, heads=True)) == 1 and plain.spec["fusion"] == "concat"
+    with pytest.raises(ValueError, match="needs both modalities"):
+        build_model(model_spec("cnn-mstcn", "tactile", visual_dim=None, fusion="agree"))
+    with pytest.raises(ValueError, match="unknown fusion"):
+        build_model(model_spec("cnn-mstcn", "both", visual_dim=24, fusion="sum"))

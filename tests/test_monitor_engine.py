@@ -251,6 +251,17 @@ def test_load_run_reads_seq_len_threshold_and_backbone(tmp_path):
     assert mon_t.parts.backbone is None and mon_t.push(None, raw[0]).p_slip is None
 
 
+def test_load_run_takes_the_decision_rule_evaluate_chose(tmp_path):
+    tactile_only = build_model(model_spec("cnn-mstcn", "tactile", visual_dim=None))
+    run = _write_run(tmp_path, tactile_only, tactile_only.spec,
+                     {"seq_len": 3, "decision": {"threshold": 0.8, "confirm": 2, "chosen_on": "val"}})
+    mon = StreamingMonitor(run)
+    assert (mon.threshold, mon.confirm) == (pytest.approx(0.8), 2)
+    assert StreamingMonitor(run, confirm=1, threshold=0.6).confirm == 1       # the command line overrides it
+    plain = _write_run(tmp_path, tactile_only, tactile_only.spec, {"seq_len": 3}, name="plain")
+    assert (StreamingMonitor(plain).threshold, StreamingMonitor(plain).confirm) == (0.5, 1)
+
+
 def test_live_view_sparkline_and_status_lines():
     from rig.monitor.live_view import BARS, sparkline, status_lines
     from rig.monitor.worker import FrameRecord

@@ -214,3 +214,15 @@ def test_lead_in_dataset_trains_and_times_decisions_over_every_lift_window(tmp_p
     assert sel.trials == built.trials and sel.starts == built.starts
     with pytest.raises(ValueError, match="not loaded"):
         bank.select(every.windows("train"))
+
+
+def test_visual_dropout_zeroes_whole_windows_at_its_rate():
+    from rig.learning.train import drop_windows
+    torch.manual_seed(0)
+    x = torch.rand(4000, 5, 3) + 0.1
+    out = drop_windows(x, 0.25)
+    zeroed = (out == 0).flatten(1).all(1)
+    kept = (out == x).flatten(1).all(1)
+    assert bool((zeroed | kept).all())                     # a window is dropped whole or kept as it was
+    assert 0.22 < float(zeroed.float().mean()) < 0.28
+    assert torch.equal(drop_windows(x, 0.0), x)

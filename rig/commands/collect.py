@@ -40,8 +40,9 @@ def register(sub) -> None:
                         "recorder's interpreter lock) or in a thread of this one")
     m.add_argument("--monitor-threshold", type=float, default=None,
                    help="p(slip) at which the monitor decides slip (default: the run's, else 0.5)")
-    m.add_argument("--monitor-confirm", type=int, default=1,
-                   help="consecutive frames at or above the threshold before a slip decision (default 1)")
+    m.add_argument("--monitor-confirm", type=int, default=None,
+                   help="consecutive frames at or above the threshold before a slip decision (default: the run's, "
+                        "or 1)")
     m.add_argument("--monitor-threads", type=int, default=None,
                    help="torch / ONNX Runtime threads of the monitor (default: torch's choice)")
     add_device_arg(m, "--monitor-device", what="the monitor's model computes")

@@ -13,6 +13,9 @@ def register(sub) -> None:
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
     p.add_argument("--compare", nargs="+", metavar="RUN", default=None,
                    help="print the paper-style table of these evaluated runs")
+    p.add_argument("--choose-rule", action="store_true",
+                   help="choose the slip decision rule (threshold, confirmation frames) on this split (val only) and "
+                        "record it in RUN/config.json for later evaluations and the live monitor")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(handler=_evaluate)
@@ -27,8 +30,13 @@ def _evaluate(args: argparse.Namespace) -> int:
         return 0
     if not args.run or not args.dataset:
         raise UserError("rig evaluate needs --run RUN --dataset DATASET (or --compare RUN1 RUN2 ...)")
-    m = evaluate_run(args.run, args.dataset, split=args.split, device=args.device, progress=not args.no_progress)
+    m = evaluate_run(args.run, args.dataset, split=args.split, device=args.device, progress=not args.no_progress,
+                     choose=args.choose_rule)
     print(format_metrics(m))
+    if args.choose_rule:
+        r = m["decision_rule"]
+        print(f"decision rule chosen on {args.split} ({', '.join(r['objects'])}): p(slip) >= {r['threshold']:g} on "
+              f"{r['confirm']} frame(s) ({r['rule']}); recorded in {args.run}/config.json")
     name = "metrics.json" if args.split == "test" else f"metrics_{args.split}.json"
     print(f"wrote {args.run}/{name}")
     return 0

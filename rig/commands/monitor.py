@@ -22,7 +22,8 @@ def register(sub) -> None:
                    help="run the model in its own process (default) or in a thread beside the rig's")
     add_device_arg(p, what="the model computes")
     p.add_argument("--threshold", type=float, default=None, help="p(slip) threshold (default: the run's, or 0.5)")
-    p.add_argument("--confirm", type=int, default=1, help="consecutive frames above the threshold for a decision")
+    p.add_argument("--confirm", type=int, default=None,
+                   help="consecutive frames above the threshold for a decision (default: the run's, or 1)")
     p.add_argument("--backbone-weights", default=None, help="override the backbone weights file the run names")
     add_view_args(p)
     p.set_defaults(handler=run)

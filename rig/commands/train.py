@@ -44,6 +44,13 @@ def register(sub) -> None:
     p.add_argument("--relative", action=argparse.BooleanOptionalAction, default=True,
                    help="pair each frame's input with its change since the window's first frame (default on; "
                         "--no-relative gives the paper's inputs)")
+    p.add_argument("--fusion", default="concat", choices=("concat", "agree"),
+                   help="how --modality both joins the streams: concat (default, the paper's fusion MS-TCN) or "
+                        "agree (a tactile head beside the fused one; p(slip) is the lesser of the two, so the camera "
+                        "cannot call a slip the pads do not show)")
+    p.add_argument("--visual-dropout", type=float, default=0.0, metavar="P",
+                   help="modality dropout: the camera features of this fraction of training windows are zeroed, "
+                        "so the model learns to decide from the pads alone (default 0)")
     p.add_argument("--weight-decay", type=float, default=0.0)
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last epoch")
     add_device_arg(p, what="training and the feature cache compute")
@@ -56,12 +63,15 @@ def _train(args: argparse.Namespace) -> int:
     from rig.learning.train import TrainConfig, train
     if args.batch_size < 1 or (args.epochs is not None and args.epochs < 1):
         raise UserError("--batch-size and --epochs must be at least 1")
+    if not 0.0 <= args.visual_dropout < 1.0:
+        raise UserError("--visual-dropout is a fraction of windows: at least 0, below 1")
     pick_device(args.device)                 # a GPU asked for and not there: said before anything is read
     given = {"epochs": args.epochs, "lr": args.lr}
     cfg = TrainConfig(dataset=args.dataset, out=args.out, model=args.model, modality=args.modality,
                       backbone=args.backbone, backbone_weights=args.backbone_weights,
                       image_size=args.image_size, batch_size=args.batch_size, seed=args.seed, kernels=args.kernels,
-                      fusion_kernels=args.fusion_kernels, relative=args.relative,
+                      fusion_kernels=args.fusion_kernels, relative=args.relative, fusion=args.fusion,
+                      visual_dropout=args.visual_dropout,
                       weight_decay=args.weight_decay, resume=args.resume,
                       device=args.device, progress=not args.no_progress,
                       **{k: v for k, v in given.items() if v is not None})

@@ -52,11 +52,20 @@ def onset_frame_delay(trial, decision_frame: int) -> float | None:
 
 
 def decision_timing(data_dir, trial_rows: list[dict], window_trials: list[str], window_starts: list[int],
-                    p_slip: list[float], seq_len: int, threshold: float = 0.5, confirm: int = 1) -> dict:
+                    p_slip: list[float], seq_len: int, threshold: float = 0.5, confirm: int = 1,
+                    trial_cache: dict | None = None) -> dict:
     """Per-trial first slip decisions of a split and their summary (module docstring).
 
     trial_rows: the dataset manifest's rows of the split; window_*: one entry per window (its trial path and
-    start frame) with its p(slip)."""
+    start frame) with its p(slip). trial_cache: a dict that keeps the trials read for their onset across calls
+    (a sweep over rules reads each trial once)."""
+    cache = {} if trial_cache is None else trial_cache
+
+    def trial(rel):
+        if rel not in cache:
+            cache[rel] = read_trial(Path(data_dir) / rel)
+        return cache[rel]
+
     by_trial = defaultdict(list)
     for rel, start, p in zip(window_trials, window_starts, p_slip):
         by_trial[rel].append((int(start) + seq_len - 1, float(p)))
@@ -78,7 +87,7 @@ def decision_timing(data_dir, trial_rows: list[dict], window_trials: list[str], 
             stable_windows += len(in_lift)
             stable_false_windows += sum(p >= threshold for p in in_lift)
         elif frame is not None:
-            entry["delay_from_onset_frames"] = onset_frame_delay(read_trial(Path(data_dir) / row["path"]), frame)
+            entry["delay_from_onset_frames"] = onset_frame_delay(trial(row["path"]), frame)
             lift_frames.append(frame - first_valid)
             if entry["delay_from_onset_frames"] is not None:
                 delays.append(entry["delay_from_onset_frames"])
@@ -95,6 +104,83 @@ def decision_timing(data_dir, trial_rows: list[dict], window_trials: list[str], 
         "earliest_window_lift_frame": min((e["first_window_end"] for e in per_trial), default=None),
         "trials": per_trial,
     }
+
+
+# The rules `choose_rule` considers: every threshold with every confirmation count.
+RULE_THRESHOLDS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.97, 0.99)
+RULE_CONFIRMS = (1, 2, 3)
+TARGET_MEDIAN_DELAY = 1.0       # frames after the slip onset (issue 17's reflex target)
+
+
+def _logit(p: float) -> float:
+    p = min(max(float(p), 1e-6), 1 - 1e-6)
+    return math.log(p / (1 - p))
+
+
+def confirmed_peak(ends: list[int], p_slip: list[float], first_valid: int, confirm: int) -> float:
+    """The highest level that `confirm` consecutive lift windows all reach: a rule (threshold, confirm) decides
+    "slip" in the trial exactly when its threshold is at or below this."""
+    lift = [(e, p) for e, p in zip(ends, p_slip) if e >= first_valid]
+    best = 0.0
+    for i in range(len(lift) - confirm + 1):
+        run = lift[i:i + confirm]
+        if run[-1][0] - run[0][0] == confirm - 1:              # consecutive frames only
+            best = max(best, min(p for _, p in run))
+    return best
+
+
+def choose_rule(data_dir, trial_rows: list[dict], window_trials: list[str], window_starts: list[int],
+                p_slip: list[float], seq_len: int, target_delay: float = TARGET_MEDIAN_DELAY,
+                thresholds=RULE_THRESHOLDS, confirms=RULE_CONFIRMS) -> dict:
+    """The decision rule (threshold, confirm) for a run, chosen on these trials (the VALIDATION split's).
+
+    Why a margin: on a few validation objects every rule may already be free of false decisions, so their
+    count cannot tell the rules apart; how far the stable trials stay below the threshold can. Among the rules
+    that miss no slipping trial, decide none of the stable ones and keep the median delay within `target_delay`
+    frames, the one with the widest stable margin wins: the smallest, over stable trials, of logit(threshold) -
+    logit(the trial's confirmed peak p(slip)) (ties: the shorter delay). That is the most cautious rule the
+    delay target allows, the cover an unseen object's unfamiliar look needs. When no rule meets the target, the
+    fewest missed + false trials, then the shortest delay, win, and "met" says False.
+    Returns {"threshold", "confirm", "rule", "met", "margin_logit", "validation": timing summary, "candidates"}."""
+    by_trial = defaultdict(list)
+    for rel, start, p in zip(window_trials, window_starts, p_slip):
+        by_trial[rel].append((int(start) + seq_len - 1, float(p)))
+    stable_rows = [r for r in trial_rows if int(r["label"]) == 1 and by_trial.get(r["path"])]
+    cache: dict = {}
+    candidates = []
+    for confirm in confirms:
+        peaks = []
+        for r in stable_rows:
+            wins = sorted(by_trial[r["path"]])
+            peaks.append(confirmed_peak([e for e, _ in wins], [p for _, p in wins], int(r["valid_frames"][0]),
+                                        confirm))
+        for threshold in thresholds:
+            t = decision_timing(data_dir, trial_rows, window_trials, window_starts, p_slip, seq_len, threshold,
+                                confirm, trial_cache=cache)
+            delay = t["median_delay_from_onset_frames"]
+            margin = min((_logit(threshold) - _logit(pk) for pk in peaks), default=math.inf)
+            met = (t["missed_slips"] == 0 and t["false_slip_trials"] == 0 and delay is not None
+                   and delay <= target_delay)
+            candidates.append({"threshold": threshold, "confirm": confirm, "met": met, "margin_logit": margin,
+                               "missed_slips": t["missed_slips"], "false_slip_trials": t["false_slip_trials"],
+                               "median_delay_from_onset_frames": delay})
+    inf = math.inf
+    met = [c for c in candidates if c["met"]]
+    if met:
+        best = max(met, key=lambda c: (c["margin_logit"], -c["median_delay_from_onset_frames"]))
+    else:
+        best = min(candidates, key=lambda c: (c["missed_slips"] + c["false_slip_trials"],
+                                              inf if c["median_delay_from_onset_frames"] is None
+                                              else c["median_delay_from_onset_frames"]))
+    summary = decision_timing(data_dir, trial_rows, window_trials, window_starts, p_slip, seq_len,
+                              best["threshold"], best["confirm"], trial_cache=cache)
+    summary.pop("trials")
+    rule = (f"widest stable margin on validation with 0 missed, 0 false, median delay <= {target_delay:g} frames"
+            if met else "fewest missed + false validation trials, then the shortest delay (target not met)")
+    for c in candidates:                      # JSON has no infinity (no stable trials: no margin to speak of)
+        c["margin_logit"] = None if math.isinf(c["margin_logit"]) else round(c["margin_logit"], 4)
+    return {"threshold": best["threshold"], "confirm": best["confirm"], "rule": rule, "met": bool(met),
+            "margin_logit": best["margin_logit"], "validation": summary, "candidates": candidates}
 
 
 def _median(values: list[float]) -> float | None:

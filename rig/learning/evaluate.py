@@ -15,7 +15,7 @@ from rig.errors import UserError
 from rig.learning.backbone_setup import load_backbone, prepare_features
 from rig.learning.compute_device import pick_device
 from rig.learning.datasets import SPLITS, Dataset, load_dataset, trial_frames, trial_windows
-from rig.learning.decision_timing import decision_timing, format_timing
+from rig.learning.decision_timing import choose_rule, decision_timing, format_timing
 from rig.learning.distributed import Dist
 from rig.learning.features import run_preprocess
 from rig.learning.plots import plot_confusion
@@ -97,14 +97,27 @@ def every_lift_window(ds):
     return Dataset(ds.root, {**ds.manifest, "windows": windows})
 
 
+def run_decision_rule(config: dict) -> tuple[float, int]:
+    """(threshold, confirm) the run's config.json records under "decision" (`--choose-rule`), else 0.5 x 1."""
+    decision = config.get("decision") or {}
+    return float(decision.get("threshold", 0.5)), int(decision.get("confirm", 1))
+
+
 def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=None, preprocess_id=None,
-                 device: str = "auto", progress: bool = True, write: bool = True) -> dict:
+                 device: str = "auto", progress: bool = True, write: bool = True, choose: bool = False) -> dict:
     """Metrics of RUN's best checkpoint on DATASET's split; writes RUN/metrics.json (metrics_<split>.json for
-    another split than test) and the confusion matrix PNG."""
+    another split than test) and the confusion matrix PNG. The decision timing uses the run's decision rule.
+
+    choose: pick the decision rule on this split (rig.learning.decision_timing.choose_rule) and record it in
+    RUN/config.json, where the live monitor reads it; refused on the test split, whose objects must not tune
+    anything."""
 
     run = Path(run)
     if split not in SPLITS:
         raise UserError(f"--split must be one of {', '.join(SPLITS)}")
+    if choose and split == "test":
+        raise UserError("--choose-rule picks the decision rule on the validation split (--split val), never on "
+                        "the test objects")
     config = read_run_config(run)
     model, spec, extra = _load_model(run, config)
     ds = load_dataset(dataset)
@@ -148,9 +161,20 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
         # Training left out slip windows from before the slip showed; the monitor sees them all.
         timing_bank = bank.select(every_lift_window(ds).windows(split))
         timing_probs, _ = predict(model, timing_bank, ctx.device)
-    timing = decision_timing(ds.data_dir, ds.trials(split), timing_bank.trials, timing_bank.starts,
-                             timing_probs[:, SLIP].tolist(), ds.seq_len)
+    p_slip = timing_probs[:, SLIP].tolist()
+    if choose:
+        chosen = choose_rule(ds.data_dir, ds.trials(split), timing_bank.trials, timing_bank.starts, p_slip,
+                             ds.seq_len)
+        config["decision"] = {**{k: chosen[k] for k in ("threshold", "confirm", "rule", "met", "margin_logit")},
+                              "chosen_on": split, "objects": ds.objects(split), "candidates": chosen["candidates"]}
+        tmp = run / "config.json.partial"
+        tmp.write_text(json.dumps(config, indent=2) + "\n")
+        tmp.replace(run / "config.json")
+    threshold, confirm = run_decision_rule(config)
+    timing = decision_timing(ds.data_dir, ds.trials(split), timing_bank.trials, timing_bank.starts, p_slip,
+                             ds.seq_len, threshold, confirm)
     m.update({"split": split, "dataset": str(Path(ds.root).resolve()), "loss": loss, "decision_timing": timing,
+              "decision_rule": {k: v for k, v in (config.get("decision") or {}).items() if k != "candidates"},
               "per_object": accuracy_by(bank.objects, y_true, y_pred),
               "per_category": accuracy_by(bank.categories, y_true, y_pred),
               "checkpoint_epoch": extra.get("epoch"), "val_acc": extra.get("val_acc"),

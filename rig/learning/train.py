@@ -78,6 +78,8 @@ class TrainConfig:
     kernels: list[int] = field(default_factory=lambda: [3, 5])
     fusion_kernels: list[int] = field(default_factory=lambda: [3, 3])
     relative: bool = True
+    fusion: str = "concat"               # "agree": p(slip) the lesser of the fused and a tactile head's (slip_net)
+    visual_dropout: float = 0.0          # fraction of training windows whose camera features are zeroed
     tactile_source: str | None = None    # optical tactile: the rig.learning.features source of its frames (None: the
                                          # raw frames, "tactile_color"; "tactile_change": minus the first frame;
                                          # "tactile_flow": marker flow, rig.learning.gelsight_flow)
@@ -179,7 +181,7 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
                           tactile_dim=(FLOW_DIM if tactile_source == FLOW_SOURCE else int(backbone.feature_dim))
                           if tactile_source else None,
                           visual_kernels=list(cfg.kernels), fusion_kernels=list(cfg.fusion_kernels),
-                          relative=cfg.relative)
+                          relative=cfg.relative, fusion=cfg.fusion)
         seed_all(cfg.seed)
         model = build_model(spec)
     except ValueError as exc:
@@ -275,8 +277,11 @@ def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, s
                      file=sys.stderr, disable=not show, dynamic_ncols=True)
         for i in steps:
             v, t, y = train_bank.batch(order[i:i + cfg.batch_size], ctx.device)
-            logits = net(v, t)
-            loss = nn.functional.cross_entropy(logits, y, weight=class_weight)
+            if cfg.visual_dropout > 0 and v is not None:
+                v = drop_windows(v, cfg.visual_dropout)
+            heads = net(v, t, heads=True)
+            loss = sum(nn.functional.cross_entropy(h, y, weight=class_weight) for h in heads)
+            logits = heads[0]
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -317,6 +322,13 @@ def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, s
         print(f"best validation accuracy {best['val_acc']:.4f} at epoch {best['epoch']}; "
               f"checkpoint {out / 'checkpoint.pt'}", file=sys.stderr)
     return summary
+
+
+def drop_windows(x: torch.Tensor, p: float) -> torch.Tensor:
+    """(B, T, D) inputs with each window zeroed whole with probability p: modality dropout, so a model of both
+    modalities also learns to decide without the camera's evidence (torch's RNG: seeded per epoch)."""
+    keep = (torch.rand(x.shape[0], *([1] * (x.dim() - 1)), device=x.device) >= p).to(x.dtype)
+    return x * keep
 
 
 def _save_state(path: Path, model, opt, epoch: int, best: dict, curve: list[dict]) -> None:

@@ -19,6 +19,13 @@ Temporal part, by arch:
 - "cnn-tcn": the same with single-branch TCNs whose kernel is the largest of the given branch kernels.
 - "cnn-lstm": the embeddings (concatenated for both) -> 1-layer LSTM (hidden 64) -> last step -> Linear(64, 2).
 
+Fusion of both modalities ("fusion" in the spec): "concat" (the paper's, above) or "agree": beside the fused head
+a tactile head reads the tactile branch's last step, both are trained, and the output's slip log-odds are the
+smaller of the two heads'. p(slip) is then the lesser of the two, so the camera can never call a slip the pads do
+not show: an unseen object's unfamiliar look moved the fused head alone (docs/BENCHMARKS.md, computer_mouse), while
+slip mechanics on the pads are shared between objects. `forward(..., heads=True)` gives each head's logits for the
+training loss.
+
 Causal throughout, so any T >= 1 works. Receptive field (defaults): visual/tactile MS-TCN 25 steps, fusion 29,
 together 53 frames: a 13-frame window (or 8 for GelSight data) is seen whole by the last step.
 """
@@ -34,10 +41,11 @@ from rig.models.lstm import FusionLSTM
 from rig.models.tactile_cnn import TACTILE_FEATURES, TactileEncoder
 from rig.models.tcn import TCN, MultiScaleTCN
 
-__all__ = ["ARCHS", "MODALITIES", "TACTILE_KINDS", "SPEC_DEFAULTS", "SlipNet"]
+__all__ = ["ARCHS", "FUSIONS", "MODALITIES", "TACTILE_KINDS", "SPEC_DEFAULTS", "SlipNet"]
 
 ARCHS = ("cnn-mstcn", "cnn-tcn", "cnn-lstm")
 MODALITIES = ("visual", "tactile", "both")
+FUSIONS = ("concat", "agree")
 TACTILE_KINDS = ("array", "optical")
 
 # Every constructor argument, with its default: the model spec (rig.models.model_spec) is exactly this dict.
@@ -57,6 +65,7 @@ SPEC_DEFAULTS: dict = {
     "tactile_dim": None,
     "lstm_layers": 1,
     "relative": False,
+    "fusion": "concat",
 }
 
 
@@ -71,7 +80,7 @@ class SlipNet(nn.Module):
                  hidden: int = 64, visual_kernels: Sequence[int] = (5, 5), visual_layers: int = 2,
                  fusion_kernels: Sequence[int] = (3, 3), fusion_layers: int = 3, dropout: float = 0.2, *,
                  embed_dropout: float = 0.5, tactile_kind: str = "array", tactile_dim: int | None = None,
-                 lstm_layers: int = 1, relative: bool = False) -> None:
+                 lstm_layers: int = 1, relative: bool = False, fusion: str = "concat") -> None:
         super().__init__()
         if arch not in ARCHS:
             raise ValueError(f"unknown arch {arch!r}; choose one of {', '.join(ARCHS)}")
@@ -79,7 +88,12 @@ class SlipNet(nn.Module):
             raise ValueError(f"unknown modality {modality!r}; choose one of {', '.join(MODALITIES)}")
         if tactile_kind not in TACTILE_KINDS:
             raise ValueError(f"unknown tactile_kind {tactile_kind!r}; choose one of {', '.join(TACTILE_KINDS)}")
-        self.arch, self.modality, self.tactile_kind = arch, modality, tactile_kind
+        if fusion not in FUSIONS:
+            raise ValueError(f"unknown fusion {fusion!r}; choose one of {', '.join(FUSIONS)}")
+        if fusion == "agree" and (modality != "both" or arch == "cnn-lstm"):
+            raise ValueError("fusion 'agree' needs both modalities and a TCN arch (its tactile head reads the "
+                             "tactile branch)")
+        self.arch, self.modality, self.tactile_kind, self.fusion = arch, modality, tactile_kind, fusion
         self.uses_visual = modality in ("visual", "both")
         self.uses_tactile = modality in ("tactile", "both")
         hidden = int(hidden)
@@ -89,7 +103,7 @@ class SlipNet(nn.Module):
             "visual_layers": int(visual_layers), "fusion_kernels": [int(k) for k in fusion_kernels],
             "fusion_layers": int(fusion_layers), "dropout": float(dropout), "embed_dropout": float(embed_dropout),
             "tactile_kind": tactile_kind, "tactile_dim": None if tactile_dim is None else int(tactile_dim),
-            "lstm_layers": int(lstm_layers), "relative": bool(relative),
+            "lstm_layers": int(lstm_layers), "relative": bool(relative), "fusion": fusion,
         }
         # relative: every frame's input is paired with its change since the window's first frame, so the
         # network sees what moved during the window beside what the object looks like (causal: the first
@@ -130,6 +144,7 @@ class SlipNet(nn.Module):
             if n_streams == 2:
                 self.fusion_tcn = temporal(2 * hidden, fusion_layers, fusion_kernels)
             self.head = nn.Linear(hidden, 2)
+        self.tactile_head = nn.Linear(hidden, 2) if fusion == "agree" else None
 
     @property
     def receptive_field(self) -> int | None:
@@ -175,18 +190,30 @@ class SlipNet(nn.Module):
                              f"{tuple(out[1].shape[:2])}")
         return out
 
-    def forward(self, visual: torch.Tensor | None = None, tactile: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, visual: torch.Tensor | None = None, tactile: torch.Tensor | None = None,
+                heads: bool = False):
         """visual (B, T, Dv) and/or tactile ((B, T, S, 3, 4, 4) array or (B, T, D) optical) -> (B, 2) logits.
 
-        The input of a modality the model does not use is ignored (it may be None).
+        The input of a modality the model does not use is ignored (it may be None). heads: a list of each
+        trained head's (B, 2) logits instead (one head, or the fused and the tactile head with fusion "agree").
         """
         emb = self._embeddings(visual, tactile)
         if self.lstm is not None:
-            return self.lstm(torch.cat(emb, dim=2))
-        tcns = [m for m in (self.visual_tcn, self.tactile_tcn) if m is not None]
-        seqs = [tcn(e.transpose(1, 2)) for tcn, e in zip(tcns, emb)]
-        x = seqs[0] if self.fusion_tcn is None else self.fusion_tcn(torch.cat(seqs, dim=1))
-        return self.head(x[:, :, -1])
+            out = [self.lstm(torch.cat(emb, dim=2))]
+        else:
+            tcns = [m for m in (self.visual_tcn, self.tactile_tcn) if m is not None]
+            seqs = [tcn(e.transpose(1, 2)) for tcn, e in zip(tcns, emb)]
+            x = seqs[0] if self.fusion_tcn is None else self.fusion_tcn(torch.cat(seqs, dim=1))
+            out = [self.head(x[:, :, -1])]
+            if self.tactile_head is not None:
+                out.append(self.tactile_head(seqs[1][:, :, -1]))
+        if heads:
+            return out
+        if len(out) == 1:
+            return out[0]
+        # the lesser slip log-odds of the two heads, as logits (slip, stable) = (log-odds, 0)
+        odds = torch.minimum(out[0][:, 0] - out[0][:, 1], out[1][:, 0] - out[1][:, 1])
+        return torch.stack([odds, torch.zeros_like(odds)], dim=1)
 
     def step_logits(self, visual_window: torch.Tensor | None, tactile_window: torch.Tensor | None) -> torch.Tensor:
         """Streaming helper: logits for the window's last frame, without autograd and in the current mode.

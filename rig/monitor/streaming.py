@@ -11,8 +11,9 @@ Warm-up: until T frames have arrived the window is incomplete. With `warmup="non
 and no decision is made; with `warmup="pad"` the first frame's inputs are repeated to the left, so a decision
 comes from the first frame on (what the offline model says for a window whose first frames did not change).
 
-Decision rule: slip when p(slip) >= threshold on `confirm` consecutive frames (threshold 0.5 unless the run's
-config.json records one, confirm 1). Class 0 is slip, so p(slip) = softmax(logits)[0].
+Decision rule: slip when p(slip) >= threshold on `confirm` consecutive frames (threshold 0.5 and confirm 1 unless
+the run's config.json records a rule: `rig evaluate --split val --choose-rule` writes it under "decision").
+Class 0 is slip, so p(slip) = softmax(logits)[0].
 
 Speed modes for the backbone (the heavy part; the temporal heads take ~6 ms for 13 steps in eager mode, ~3 ms
 jit-frozen, which "fastest" also measures):
@@ -109,6 +110,7 @@ class MonitorParts:
     preprocess: Callable | None = None
     source: str = "in-memory model"
     pretrained: bool | None = None      # False: a randomly initialised model (its p(slip) means nothing)
+    confirm: int = 1                    # consecutive frames at or above the threshold for a decision
 
 
 def _find(cfg: dict, *keys, default=None):
@@ -156,6 +158,7 @@ def load_run(run_dir: str | Path, backbone_weights: str | None = None) -> Monito
     seq_len = int(_find(merged, "seq_len", "dataset.seq_len", "data.seq_len", default=DEFAULT_SEQ_LEN))
     threshold = float(_find(merged, "threshold", "monitor.threshold", "decision.threshold",
                             default=DEFAULT_THRESHOLD))
+    confirm = int(_find(merged, "decision.confirm", default=1))
     backbone = preprocess = None
     pretrained = None
     if spec.get("modality") in ("visual", "both"):
@@ -192,7 +195,8 @@ def load_run(run_dir: str | Path, backbone_weights: str | None = None) -> Monito
                                f"{spec.get('n_sensors')} sensor(s)")
         tactile = TactileInput(sensors)
     return MonitorParts(model=model, spec=spec, backbone=backbone, tactile_encoder=tactile, seq_len=seq_len,
-                        threshold=threshold, preprocess=preprocess, source=str(run), pretrained=pretrained)
+                        threshold=threshold, preprocess=preprocess, source=str(run), pretrained=pretrained,
+                        confirm=confirm)
 
 
 # --------------------------------------------------------------------------------------- backbone runners
@@ -339,17 +343,18 @@ class StreamingMonitor:
     source: a run folder (str/Path), a MonitorParts, a tuple (model, spec, backbone, tactile_encoder), or a
     zero-argument factory returning one of these.
     mode: "fp32" | "bf16" | "fastest" (module docstring). threads: torch.set_num_threads when not None.
-    threshold: overrides the run's; confirm: consecutive frames at or above it before a slip decision.
+    threshold: overrides the run's; confirm: consecutive frames at or above it before a slip decision
+    (overrides the run's).
     """
 
     def __init__(self, source, mode: str = "fp32", threads: int | None = None, threshold: float | None = None,
-                 confirm: int = 1, warmup: str = "none", seq_len: int | None = None,
+                 confirm: int | None = None, warmup: str = "none", seq_len: int | None = None,
                  backbone_weights: str | None = None, device: str = DEFAULT_DEVICE):
         if mode not in MODES:
             raise MonitorError(f"monitor mode {mode!r}: choose one of {', '.join(MODES)}")
         if warmup not in WARMUPS:
             raise MonitorError(f"monitor warm-up {warmup!r}: choose one of {', '.join(WARMUPS)}")
-        if int(confirm) < 1:
+        if confirm is not None and int(confirm) < 1:
             raise MonitorError(f"--confirm {confirm}: need at least 1 frame")
         try:
             self.device = pick_device(device)
@@ -378,7 +383,9 @@ class StreamingMonitor:
         self.threshold = float(parts.threshold if threshold is None else threshold)
         if not 0.0 <= self.threshold <= 1.0:
             raise MonitorError(f"slip threshold {self.threshold}: give a probability between 0 and 1")
-        self.confirm = int(confirm)
+        self.confirm = int(parts.confirm if confirm is None else confirm)
+        if self.confirm < 1:
+            raise MonitorError(f"confirm {self.confirm}: need at least 1 frame")
         self.warmup = warmup
         self.mode = mode
         if threads is not None:
