@@ -214,6 +214,13 @@ def test_lead_in_dataset_trains_and_times_decisions_over_every_lift_window(tmp_p
     assert sel.trials == built.trials and sel.starts == built.starts
     with pytest.raises(ValueError, match="not loaded"):
         bank.select(every.windows("train"))
+    # The rule chosen on validation is recorded in the run and used by the next evaluation.
+    assert run_cli(["evaluate", "--run", str(tmp_path / "run"), "--dataset", str(tmp_path / "ds"), "--split", "val",
+                    "--choose-rule", "--no-progress"], monkeypatch) == 0
+    rule = json.loads((tmp_path / "run" / "config.json").read_text())["decision"]
+    assert rule["chosen_on"] == "val" and rule["objects"] == ["can_a"] and len(rule["candidates"]) == 24
+    t2 = evaluate_run(tmp_path / "run", tmp_path / "ds", progress=False)["decision_timing"]
+    assert (t2["threshold"], t2["confirm"]) == (rule["threshold"], rule["confirm"])
 
 
 def test_visual_dropout_zeroes_whole_windows_at_its_rate():
