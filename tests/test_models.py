@@ -288,6 +288,12 @@ def test_agree_fusion_says_slip_only_where_the_tactile_head_agrees():
     v2 = v + 5.0
     fused2, tactile2 = model(v2, t, heads=True)
     assert torch.equal(tactile2, tactile) and not torch.allclose(fused2, fused)
+    # The tactile branch learns from the tactile head alone: the fused head's loss reaches only the camera's side.
+    model.train()
+    fused, tactile = model(v, t, heads=True)
+    fused.sum().backward()
+    assert all(p.grad is None or not p.grad.any() for p in model.tactile_tcn.parameters())
+    assert any(p.grad is not None and p.grad.any() for p in model.visual_tcn.parameters())
     # The default keeps one head (the paper's fusion); "agree" needs both modalities.
     plain = build_model(model_spec("cnn-mstcn", "both", visual_dim=24))
     assert len(plain(v, t, heads=True)) == 1 and plain.spec["fusion"] == "concat"

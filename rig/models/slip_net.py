@@ -20,10 +20,12 @@ Temporal part, by arch:
 - "cnn-lstm": the embeddings (concatenated for both) -> 1-layer LSTM (hidden 64) -> last step -> Linear(64, 2).
 
 Fusion of both modalities ("fusion" in the spec): "concat" (the paper's, above) or "agree": beside the fused head
-a tactile head reads the tactile branch's last step, both are trained, and the output's slip log-odds are the
-smaller of the two heads'. p(slip) is then the lesser of the two, so the camera can never call a slip the pads do
-not show: an unseen object's unfamiliar look moved the fused head alone (docs/BENCHMARKS.md, computer_mouse), while
-slip mechanics on the pads are shared between objects. `forward(..., heads=True)` gives each head's logits for the
+a tactile head reads the tactile branch's last step, and the output's slip log-odds are the smaller of the two
+heads'. p(slip) is then the lesser of the two, so the camera can never call a slip the pads do not show: an unseen
+object's unfamiliar look moved the camera's evidence (docs/BENCHMARKS.md, computer_mouse), while slip mechanics on
+the pads are shared between objects. The fusion reads the tactile branch detached, so that branch and its head
+learn from the tactile head's loss alone: a tactile-only model inside (trained jointly, the fusion's gradient had
+taught the tactile branch the camera's mistakes too). `forward(..., heads=True)` gives each head's logits for the
 training loss.
 
 Causal throughout, so any T >= 1 works. Receptive field (defaults): visual/tactile MS-TCN 25 steps, fusion 29,
@@ -203,7 +205,11 @@ class SlipNet(nn.Module):
         else:
             tcns = [m for m in (self.visual_tcn, self.tactile_tcn) if m is not None]
             seqs = [tcn(e.transpose(1, 2)) for tcn, e in zip(tcns, emb)]
-            x = seqs[0] if self.fusion_tcn is None else self.fusion_tcn(torch.cat(seqs, dim=1))
+            if self.tactile_head is not None:       # the tactile branch learns from its own head only
+                fused_in = [seqs[0], seqs[1].detach()]
+            else:
+                fused_in = seqs
+            x = seqs[0] if self.fusion_tcn is None else self.fusion_tcn(torch.cat(fused_in, dim=1))
             out = [self.head(x[:, :, -1])]
             if self.tactile_head is not None:
                 out.append(self.tactile_head(seqs[1][:, :, -1]))
