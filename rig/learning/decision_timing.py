@@ -145,7 +145,7 @@ def choose_rule(data_dir, trial_rows: list[dict], window_trials: list[str], wind
     by_trial = defaultdict(list)
     for rel, start, p in zip(window_trials, window_starts, p_slip):
         by_trial[rel].append((int(start) + seq_len - 1, float(p)))
-    stable_rows = [r for r in trial_rows if int(r["label"]) == 1 and by_trial.get(r["path"])]
+    stable_rows = [r for r in trial_rows if int(r["label"]) == STABLE and by_trial.get(r["path"])]
     cache: dict = {}
     candidates = []
     for confirm in confirms:
