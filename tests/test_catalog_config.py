@@ -5,7 +5,7 @@ import pytest
 from drivers.settings import CameraSettings, GripperSettings
 from mock.catalog import CATEGORIES, CatalogError, load_catalog
 from protocols.settings import ProtocolSettings
-from rig.config import ConfigError, RigConfig, defaults, limit_rows, load_config, template_text
+from rig.config import ConfigError, defaults, limit_rows, load_config, template_text
 
 
 def test_shipped_catalog_meets_the_spec():
@@ -89,10 +89,13 @@ def test_the_template_holds_every_key_with_its_default_and_a_comment():
 
 def test_a_config_written_for_the_flat_template_still_loads(tmp_path):
     """A user file made by `rig config init` before the sections were typed (every key, defaults as written
-    then, ints where floats are expected) loads to the same config."""
+    then, ints where floats are expected, the arm at a loopback address as a test config must have it) loads to
+    the same config."""
     path = tmp_path / "old.toml"
     path.write_text(OLD_TEMPLATE)
-    assert load_config(path) == RigConfig() and load_config(path).as_dict() == defaults()
+    expected = defaults()
+    expected["arm"]["ip"] = "127.0.0.1"
+    assert load_config(path).as_dict() == expected
 
 
 def test_sections_check_themselves_when_made(tmp_path):
@@ -110,11 +113,11 @@ def test_sections_check_themselves_when_made(tmp_path):
         load_config(tmp_path / "rig.toml")
 
 
-# `rig config init` as it wrote the file before the config sections were dataclasses (kept verbatim: old user
-# files must keep loading).
+# `rig config init` as it wrote the file before the config sections were dataclasses (kept verbatim but for the
+# arm's address, a loopback one here: old user files must keep loading).
 OLD_TEMPLATE = """\
 [arm]
-ip = "192.168.1.208"
+ip = "127.0.0.1"
 report_type = "rich"
 check_joint_limit = true
 forbid_uds = true
