@@ -45,10 +45,6 @@ def imported_modules(path: Path) -> set[str]:
     return out
 
 
-def imported_packages(path: Path) -> set[str]:
-    return {m.split(".")[0] for m in imported_modules(path)}
-
-
 def _module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
     if parts[-1] == "__init__":

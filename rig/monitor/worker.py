@@ -26,6 +26,11 @@ FAILURE_POLICIES = ("continue", "stop")
 ISOLATIONS = ("thread", "process")      # where MonitorWorker runs the StreamingMonitor
 
 
+def check_failure_policy(on_failure: str) -> None:
+    if on_failure not in FAILURE_POLICIES:
+        raise MonitorError(f"monitor failure policy {on_failure!r}: choose one of {', '.join(FAILURE_POLICIES)}")
+
+
 def check_isolation(isolation: str) -> None:
     if isolation not in ISOLATIONS:
         raise MonitorError(f"monitor isolation {isolation!r}: choose one of {', '.join(ISOLATIONS)}")
@@ -112,8 +117,7 @@ class MonitorWorker:
                  on_record: Callable[[FrameRecord], None] | None = None, max_records: int = 100_000):
         """`monitor`: a built StreamingMonitor or MonitorProcess (or anything with their push / hold / reset),
         None for a worker that starts failed. Build one from a run with `MonitorWorker.open`."""
-        if on_failure not in FAILURE_POLICIES:
-            raise MonitorError(f"monitor failure policy {on_failure!r}: choose one of {', '.join(FAILURE_POLICIES)}")
+        check_failure_policy(on_failure)
         self.on_failure = on_failure
         self.clock = clock
         self.queue = DropOldestQueue(queue_size)
@@ -139,24 +143,24 @@ class MonitorWorker:
         """A worker around a monitor built from `source` (a run folder or MonitorParts) with `isolation`.
         A monitor that cannot be built raises MonitorError under on_failure="stop", and gives a worker that
         starts failed (and ignores frames) under "continue"; a wrong option is refused under either policy."""
-        if on_failure not in FAILURE_POLICIES:
-            raise MonitorError(f"monitor failure policy {on_failure!r}: choose one of {', '.join(FAILURE_POLICIES)}")
+        check_failure_policy(on_failure)
         check_isolation(isolation)
         try:
             pick_device(monitor_kwargs.get("device", DEFAULT_DEVICE))    # so is a GPU that is not there
         except UserError as err:
             raise MonitorError(str(err)) from None
+        monitor, error = None, None
         try:
             monitor = open_monitor(source, isolation, **monitor_kwargs)
         except MonitorError as err:
             if on_failure == "stop":
                 raise
-            worker = cls(None, clock=clock, queue_size=queue_size, on_failure=on_failure, on_record=on_record,
-                         max_records=max_records)
-            worker._fail(str(err))
-            return worker
-        return cls(monitor, clock=clock, queue_size=queue_size, on_failure=on_failure, on_record=on_record,
-                   max_records=max_records)
+            error = str(err)
+        worker = cls(monitor, clock=clock, queue_size=queue_size, on_failure=on_failure, on_record=on_record,
+                     max_records=max_records)
+        if error is not None:
+            worker._fail(error)
+        return worker
 
     # ---------------------------------------------------------------------------------------- producer side
     def _now(self) -> float:
