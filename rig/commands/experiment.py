@@ -29,9 +29,13 @@ def register(sub) -> None:
                     help="torchvision-format state-dict FILE, 'package' (efficientnet_lite0) or 'random'")
     li.add_argument("--rows", default=None,
                     help="comma-separated rows to run, in table order (default: the selection by validation, "
-                         "the paper's network and its variants, tactile-only, visual-only and late-fusion rows; "
-                         "MODEL/MODALITY[+k35][+rel][+change][+cw], late:TACTILE_ROW&VISUAL_ROW, or "
+                         "the nested bag, the bags of its candidates, the selection by validation, the "
+                         "candidates, tactile-only and visual-only rows; MODEL/MODALITY[+k35][+rel][+change][+flow]"
+                         "[+cw], late:TACTILE_ROW&VISUAL_ROW, bag:MODEL/MODALITY..., 'nested bag' or "
                          "'selected by validation'; docs/RESULTS.md)")
+    li.add_argument("--jobs", type=int, default=None,
+                    help="runs trained side by side in worker processes, one torch thread each (default: the CPU "
+                         "count; the results do not depend on it)")
     li.add_argument("--no-progress", action="store_true", help="no progress bars")
     li.set_defaults(handler=_li2018)
 
@@ -40,11 +44,13 @@ def _li2018(args: argparse.Namespace) -> int:
     from rig.learning.experiment import DEFAULT_ROWS, ExperimentConfig, format_report, run_experiment
     if args.epochs < 1 or args.batch_size < 1 or args.seq_len < 1 or not args.lr > 0:
         raise UserError("--epochs, --batch-size and --seq-len must be at least 1 and --lr above 0")
+    if args.jobs is not None and args.jobs < 1:
+        raise UserError("--jobs must be at least 1")
     rows = [c.strip() for c in args.rows.split(",") if c.strip()] if args.rows else list(DEFAULT_ROWS)
     cfg = ExperimentConfig(data=args.data, out=args.out, epochs=args.epochs, lr=args.lr,
                            batch_size=args.batch_size, seq_len=args.seq_len, seed=args.seed,
                            backbone=args.backbone, backbone_weights=args.backbone_weights, rows=rows,
-                           progress=not args.no_progress)
+                           jobs=args.jobs, progress=not args.no_progress)
     report = run_experiment(cfg)
     print(format_report(report), end="")
     print(f"wrote {args.out}/results.md and {args.out}/results.json")

@@ -5,6 +5,9 @@ every grasp is to hold each object out once (a fold), train on the others and te
 must not see the test object, so inside each fold one further training object is the validation object
 (rotating: fold k tests object k and validates on object k+1): the best epoch, late fusion's camera weight and
 the configuration of the "selected by validation" row (rig.learning.experiment_rows) are chosen on it alone.
+The default row, "nested bag", replaces that one-object choice by a less noisy one (rig.learning.pair_bags): one
+run per pair of held-out objects and candidate configuration, the configuration chosen on the 7 other objects
+of a fold, and the fold's prediction the bag of the 7 runs that never saw its object.
 
 Every fold and every row reads the shared feature caches (OUT/cache/: camera frames, raw GelSight frames and
 GelSight change images through the same frozen backbone, each frame once), so the runs cost only their small
@@ -15,11 +18,15 @@ OUT/experiment.json                  settings (a rerun with other settings is re
 OUT/cache/<key>/                     the shared feature caches (rig.learning.features)
 OUT/folds/<test object>/             that fold's dataset manifest (rig.learning.datasets, cache_root = OUT)
 OUT/runs/<row>/<test>/               one run (rig.learning.train) + result.json (its validation and test predictions)
+OUT/pair-folds/<a>+<b>/              the dataset manifest of a pair run (objects a and b held out)
+OUT/pairs/<row>/<a>+<b>/             one pair run (last epoch) + result.json (its predictions on a and on b)
 OUT/results.md, OUT/results.json     the table (first row: the default, selected by validation), per-object
                                      accuracies, 95 % intervals, the ablation, the per-fold choices
 ```
 
 Resumable: a run whose result.json exists is skipped on rerun; an interrupted run continues from its last.pt.
+The runs are independent, so `jobs` worker processes (forked after the caches are built, one torch thread
+each) train them side by side; every run seeds itself, so the results do not depend on the number of jobs.
 
 The 95 % interval is a Student t interval over the per-fold accuracies (mean +- t(0.975, k-1) s / sqrt(k)):
 windows of one grasp overlap and objects differ far more than windows do, so the fold, not the window, is the
@@ -30,10 +37,13 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import os
 import shutil
 import sys
 import time
 from dataclasses import dataclass, field
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from itertools import combinations
 from pathlib import Path
 
@@ -45,26 +55,33 @@ from rig.errors import UserError
 from rig.learning.backbone_setup import load_backbone, resolve_backbone
 from rig.learning.datasets import build_dataset
 from rig.learning.evaluate import compute_metrics
-from rig.learning.experiment_rows import (LATE_GAINS, OPTIONS, SELECTED, LateRow, TrainedRow, late_fusion, parse_row,
-                                          select_by_validation, trained_rows)
+from rig.learning.experiment_rows import (LATE_GAINS, OPTIONS, SELECTED, BagRow, LateRow, TrainedRow, late_fusion,
+                                          pair_configs, parse_row, select_by_validation, trained_rows)
 from rig.learning.features import FeatureCache, default_preprocess, flow_cache, window_needs
 from rig.learning.gelsight_flow import FLOW_SOURCE
+from rig.learning.pair_bags import BAG_PREFIX, NESTED_BAG, bag_fold, nested_bag, pair_plan
 from rig.learning.train import TrainConfig, train
 from rig.learning.window_bank import WindowBank, predict
 from rig.models.checkpoint import load_checkpoint
 
 SEQ_LEN = 8        # the paper's window for this data (21 frames per grasp -> 14 windows)
-# The rows, in table order (and training order); the first is the default configuration. These are the rows
-# docs/RESULTS.md reports (see there for which were run in what order); rig.learning.experiment_rows has the grammar.
+# The nested bag's candidates, fixed before any pair run existed (docs/RESULTS.md says how): the paper's network
+# and the step-1 rows of issue 16 with kernels 3,5 and window-relative inputs together, for each head.
+BAG_CANDIDATES = ("cnn-mstcn/both", "cnn-mstcn/both+k35+rel", "cnn-tcn/both+rel", "cnn-lstm/both+rel")
+# The rows, in table order (and training order); the first is the default configuration. The default set is what
+# fits the 45-minute budget of issue 16 (the pair runs of the bags are most of it); the earlier rows stay
+# available through --rows, and docs/RESULTS.md reports both (rig.learning.experiment_rows has the grammar).
 DEFAULT_ROWS = (
-    SELECTED,
-    "cnn-mstcn/both", "cnn-mstcn/both+k35+rel", "cnn-tcn/both+rel", "cnn-lstm/both", "cnn-lstm/both+rel",
-    "cnn-lstm/both+rel+cw", "cnn-lstm/both+rel+change", "cnn-mstcn/both+change",
-    "cnn-mstcn/tactile", "cnn-mstcn/tactile+flow", "cnn-mstcn/tactile+k35+rel+flow", "cnn-lstm/tactile+rel",
-    "cnn-mstcn/visual",
+    NESTED_BAG, *(BAG_PREFIX + c for c in BAG_CANDIDATES), SELECTED, *BAG_CANDIDATES,
+    "cnn-lstm/tactile+rel", "cnn-mstcn/tactile", "cnn-mstcn/visual",
+)
+EARLIER_ROWS = (
+    "cnn-lstm/both", "cnn-lstm/both+rel+cw", "cnn-lstm/both+rel+change", "cnn-mstcn/both+change",
+    "cnn-mstcn/tactile+flow", "cnn-mstcn/tactile+k35+rel+flow",
     "late:cnn-mstcn/tactile&cnn-mstcn/visual", "late:cnn-mstcn/tactile+flow&cnn-mstcn/visual",
     "late:cnn-mstcn/tactile+k35+rel+flow&cnn-mstcn/visual", "late:cnn-lstm/tactile+rel&cnn-mstcn/visual",
 )
+DERIVED = (SELECTED, NESTED_BAG)     # rows that train nothing and are not parsed by the row grammar
 PAPER_NETWORK = "cnn-mstcn/both"      # kernels 5,5, absolute inputs, raw GelSight frames: marked in the table
 # The paper's generalization section, on Li et al.'s data (percent).
 PAPER_ROWS = [
@@ -97,6 +114,7 @@ class ExperimentConfig:
     backbone_weights: str | None = None
     rows: list[str] = field(default_factory=lambda: list(DEFAULT_ROWS))
     progress: bool = True
+    jobs: int | None = None               # worker processes for the runs (None: the CPU count)
 
 
 # ------------------------------------------------------------------------------------------------ folds
@@ -135,13 +153,17 @@ class Experiment:
         self.cfg = cfg
         self.out = Path(cfg.out)
         self.data = Path(cfg.data).resolve()
-        self.rows = [r if r == SELECTED else parse_row(r) for r in (x.strip() for x in cfg.rows) if r]
-        names = [r if r == SELECTED else r.name for r in self.rows]
+        self.rows = [r if r in DERIVED else parse_row(r) for r in (x.strip() for x in cfg.rows) if r]
+        names = [_name(r) for r in self.rows]
         if len(set(names)) != len(names):
             raise UserError(f"rows named twice: {', '.join(sorted({n for n in names if names.count(n) > 1}))}")
-        if not any(r != SELECTED for r in self.rows):
+        if not any(r not in DERIVED for r in self.rows):
             raise UserError("no rows to run (give at least one MODEL/MODALITY row)")
-        self.trained = trained_rows([r for r in self.rows if r != SELECTED])
+        if cfg.jobs is not None and cfg.jobs < 1:
+            raise UserError("--jobs must be at least 1")
+        parsed = [r for r in self.rows if r not in DERIVED]
+        self.trained = trained_rows(parsed)
+        self.paired = pair_configs(parsed)
         self.backbone, self.preprocess, self.preprocess_id = backbone, preprocess, preprocess_id
         self.injected = backbone is not None          # tests pass a stand-in backbone
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -217,13 +239,18 @@ class Experiment:
     def run_dir(self, row: TrainedRow, test: str) -> Path:
         return self.out / "runs" / row.folder / test
 
-    def _run(self, row: TrainedRow, fold: dict, ds, caches: dict) -> dict:
+    def pair_dir(self, row: TrainedRow, key: str) -> Path:
+        return self.out / "pairs" / row.folder / key
 
-        run = self.run_dir(row, fold["test"])
+    def _result_path(self, job: tuple) -> Path:
+        kind, row, key = job
+        return (self.run_dir(row, key) if kind == "fold" else self.pair_dir(row, key)) / RESULT
+
+    def _train_head(self, row: TrainedRow, ds, run: Path) -> dict:
+        """Train (or resume from its last.pt) one run of `row` on `ds` into `run`; returns train's summary."""
         resume = (run / "last.pt").exists()
         if run.exists() and not resume:
             shutil.rmtree(run)               # started but no epoch finished: nothing worth keeping
-        t0, cpu0 = time.perf_counter(), time.process_time()
         weights = None if self.injected else self.settings["backbone"]["weights"]
         tcfg = TrainConfig(dataset=str(ds.root), out=str(run), model=row.model, modality=row.modality,
                            backbone=self.cfg.backbone, backbone_weights=weights,
@@ -231,77 +258,178 @@ class Experiment:
                            seed=self.cfg.seed, resume=resume, device="cpu", progress=False,
                            kernels=row.kernels, relative=row.relative, tactile_source=row.tactile_source,
                            class_weights=row.class_weights, plot=False)
-        summary = train(tcfg, backbone=self.backbone, preprocess=self.preprocess,
-                        preprocess_id=self.preprocess_id)
-        net, _, _ = load_checkpoint(run / "checkpoint.pt")
+        return train(tcfg, backbone=self.backbone, preprocess=self.preprocess, preprocess_id=self.preprocess_id)
+
+    def _predict(self, net, row: TrainedRow, ds, split: str) -> dict:
+        """The run's predictions on every window of one split: labels, log-odds of stable, mean loss."""
         uses_visual = row.modality in ("visual", "both")
-        split = {}
-        for name in ("val", "test"):
-            bank = WindowBank(ds, name, caches["color"] if uses_visual else None, row.tactile_source is not None,
-                              caches.get(row.tactile_source))
-            probs, loss = predict(net, bank, torch.device("cpu"))
-            logp = torch.log(probs.clamp(min=1e-12))
-            split[name] = {"trial": bank.trials, "start": bank.starts, "y_true": bank.labels.tolist(),
-                           "y_pred": probs.argmax(1).tolist(),
-                           "p_stable": [round(float(p), 5) for p in probs[:, 1]],
-                           "log_odds": [round(float(z), 5) for z in logp[:, 1] - logp[:, 0]], "loss": loss}
-        test = split["test"]
-        result = {"row": row.name, "model": row.model, "modality": row.modality, "options": list(row.options),
-                  "test": fold["test"], "val": fold["val"], "train": fold["train"],
-                  "best_epoch": summary["best"]["epoch"], "val_acc": summary["best"]["val_acc"],
-                  "val_loss": summary["best"]["val_loss"], "test_loss": test.pop("loss"),
-                  "metrics": compute_metrics(test["y_true"], test["y_pred"]), "windows": test,
-                  "val_windows": {k: split["val"][k] for k in ("y_true", "log_odds")},
-                  "seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - cpu0}
-        atomic_write_json(run / RESULT, result)
+        bank = WindowBank(ds, split, self.caches["color"] if uses_visual else None, row.tactile_source is not None,
+                          self.caches.get(row.tactile_source))
+        probs, loss = predict(net, bank, torch.device("cpu"))
+        logp = torch.log(probs.clamp(min=1e-12))
+        return {"trial": bank.trials, "start": bank.starts, "y_true": bank.labels.tolist(),
+                "y_pred": probs.argmax(1).tolist(), "p_stable": [round(float(p), 5) for p in probs[:, 1]],
+                "log_odds": [round(float(z), 5) for z in logp[:, 1] - logp[:, 0]], "loss": loss}
+
+    def _fold_run(self, row: TrainedRow, test: str) -> dict:
+        """One fold of a trained row: its validation-chosen epoch's predictions on the validation and test object."""
+        fold, ds = self.fold_of[test], self.datasets[test]
+        run = self.run_dir(row, test)
+        summary = self._train_head(row, ds, run)
+        net, _, _ = load_checkpoint(run / "checkpoint.pt")
+        val, test_w = (self._predict(net, row, ds, split) for split in ("val", "test"))
+        return {"row": row.name, "model": row.model, "modality": row.modality, "options": list(row.options),
+                "test": fold["test"], "val": fold["val"], "train": fold["train"],
+                "best_epoch": summary["best"]["epoch"], "val_acc": summary["best"]["val_acc"],
+                "val_loss": summary["best"]["val_loss"], "test_loss": test_w.pop("loss"),
+                "metrics": compute_metrics(test_w["y_true"], test_w["y_pred"]), "windows": test_w,
+                "val_windows": {k: val[k] for k in ("y_true", "log_odds")}}
+
+    def _pair_run(self, row: TrainedRow, key: str) -> dict:
+        """One pair run: its LAST epoch's log-odds on both held-out objects (no object to choose an epoch on;
+        the checkpoint train keeps by its "val" object is not used)."""
+        pair, ds = self.pair_of[key], self.pair_datasets[key]
+        run = self.pair_dir(row, key)
+        self._train_head(row, ds, run)
+        net, _, _ = load_checkpoint(run / "checkpoint.pt")
+        last = torch.load(run / "last.pt", map_location="cpu", weights_only=True)
+        if last["epoch"] != self.cfg.epochs:
+            raise RuntimeError(f"{run}: last.pt holds epoch {last['epoch']}, not the last ({self.cfg.epochs})")
+        net.load_state_dict(last["model"])
+        a, b = pair["held_out"]                       # the pair's dataset tests a and "validates" on b
+        windows = {}
+        for obj, split in ((a, "test"), (b, "val")):
+            w = self._predict(net, row, ds, split)
+            windows[obj] = {"trial": w["trial"], "start": w["start"], "y_true": w["y_true"],
+                            "log_odds": w["log_odds"], "loss": w["loss"],
+                            "accuracy": compute_metrics(w["y_true"], w["y_pred"])["accuracy"]}
+        return {"row": row.name, "model": row.model, "modality": row.modality, "options": list(row.options),
+                "key": key, "held_out": pair["held_out"], "train": pair["train"], "epoch": last["epoch"],
+                "windows": windows}
+
+    def _do(self, job: tuple) -> dict:
+        """Run one missing run (in this process or a worker), time it, write its result.json."""
+        kind, row, key = job
+        t0, cpu0 = time.perf_counter(), time.process_time()
+        result = self._fold_run(row, key) if kind == "fold" else self._pair_run(row, key)
+        result.update(seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - cpu0)
+        atomic_write_json(self._result_path(job), result)
         return result
 
+    def _log_done(self, job: tuple, r: dict) -> None:
+        kind, row, key = job
+        if kind == "fold":
+            self.log(f"{row.name} fold {key}: test accuracy {100 * r['metrics']['accuracy']:.1f} % (best epoch "
+                     f"{r['best_epoch']}, val {100 * r['val_acc']:.1f} %, {r['seconds']:.0f} s)")
+        else:
+            self.log(f"{row.name} pair {key}: last epoch, accuracy "
+                     + ", ".join(f"{o} {100 * w['accuracy']:.1f} %" for o, w in r["windows"].items())
+                     + f" ({r['seconds']:.0f} s, {r['cpu_seconds']:.0f} s CPU)")
+
+    def _run_all(self, jobs: list[tuple]) -> None:
+        """The missing runs, side by side in worker processes when more than one job is asked for. Workers are
+        forked after the caches and datasets exist, so they share them without pickling anything large."""
+        n = min(self.cfg.jobs or os.cpu_count() or 1, len(jobs))
+        if n <= 1:
+            for job in jobs:
+                self._log_done(job, self._do(job))
+            return
+        global _WORKER
+        _WORKER = self
+        pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork"), initializer=_one_thread)
+        try:
+            futures = {pool.submit(_worker_do, job): job for job in jobs}
+            for done in as_completed(futures):
+                self._log_done(futures[done], done.result())
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)   # the runs in flight keep their last.pt
+            raise
+        finally:
+            pool.shutdown(wait=True)
+            _WORKER = None
+
     # -- all ----------------------------------------------------------------------------------------------
+    def _pair_dataset(self, pair: dict):
+        a, b = pair["held_out"]
+        return build_dataset(self.data, self.out / "pair-folds" / pair["key"], seq_len=self.cfg.seq_len,
+                             test_objects=a, val_objects=b, seed=self.cfg.seed, cache_root=self.out)
+
     def run(self) -> dict:
         t_start = time.perf_counter()
         objects = self._objects()
         folds = fold_plan(objects)
+        pairs = pair_plan(objects) if self.paired else []
         bb = self._resolve_backbone()
         self.settings = {"data": str(self.data), "seq_len": self.cfg.seq_len, "epochs": self.cfg.epochs,
                          "lr": self.cfg.lr, "batch_size": self.cfg.batch_size, "seed": self.cfg.seed,
                          "backbone": bb, "backbone_weights": bb["weights"], "folds": folds,
-                         "rows": [r if r == SELECTED else r.name for r in self.rows]}
+                         "rows": [_name(r) for r in self.rows]}
         self._check_settings(self.settings)
         self.log(f"leave-one-object-out over {len(objects)} objects, {len(self.trained)} trained rows, "
-                 f"backbone: {bb['note']}")
-        datasets = {f["test"]: self._fold_dataset(f) for f in folds}
-        sources = ["color"] if any(r.modality != "tactile" for r in self.trained) else []
-        sources += sorted({r.tactile_source for r in self.trained if r.tactile_source})
-        caches = self._caches(next(iter(datasets.values())), sources)
+                 f"{len(self.paired)} bagged configurations over {len(pairs)} pairs, backbone: {bb['note']}")
+        self.fold_of = {f["test"]: f for f in folds}
+        self.pair_of = {p["key"]: p for p in pairs}
+        self.datasets = {f["test"]: self._fold_dataset(f) for f in folds}
+        self.pair_datasets = {p["key"]: self._pair_dataset(p) for p in pairs}
+        used = self.trained + [c for c in self.paired if c not in self.trained]
+        sources = ["color"] if any(r.modality != "tactile" for r in used) else []
+        sources += sorted({r.tactile_source for r in used if r.tactile_source})
+        self.caches = self._caches(next(iter(self.datasets.values())), sources)
+        jobs = ([("fold", row, f["test"]) for row in self.trained for f in folds]
+                + [("pair", row, p["key"]) for row in self.paired for p in pairs])
+        missing = []
+        for job in jobs:
+            if self._result_path(job).exists():
+                self.log(f"{job[1].name} {job[0]} {job[2]}: done before, skipped")
+            else:
+                missing.append(job)
+        self._run_all(missing)
+        results = {job: json.loads(self._result_path(job).read_text()) for job in jobs}
+        self.timings["runs_cpu_s"] = sum(r.get("cpu_seconds") or 0.0 for r in results.values())
         by_row: dict[str, dict[str, dict]] = {}
-        for row in self.trained:
-            by_row[row.name] = {}
-            for fold in folds:
-                path = self.run_dir(row, fold["test"]) / RESULT
-                if path.exists():
-                    r = json.loads(path.read_text())
-                    self.log(f"{row.name} fold {fold['test']}: done before, skipped")
-                else:
-                    r = self._run(row, fold, datasets[fold["test"]], caches)
-                    self.log(f"{row.name} fold {fold['test']}: test accuracy {100 * r['metrics']['accuracy']:.1f} %"
-                             f" (best epoch {r['best_epoch']}, val {100 * r['val_acc']:.1f} %, {r['seconds']:.0f} s)")
-                by_row[row.name][fold["test"]] = r
+        pair_runs: dict[str, dict[str, dict]] = {}
+        for (kind, row, key), r in results.items():
+            (by_row if kind == "fold" else pair_runs).setdefault(row.name, {})[key] = r
         for row in self.rows:
             if isinstance(row, LateRow):
                 by_row[row.name] = {f["test"]: late_fusion(row, by_row[row.tactile.name][f["test"]],
                                                            by_row[row.visual.name][f["test"]]) for f in folds}
+            if isinstance(row, BagRow):
+                by_row[row.name] = {o: bag_fold(row.name, pair_runs[row.config.name], o, objects) for o in objects}
+        if NESTED_BAG in self.rows:
+            candidates = [r.config.name for r in self.rows if isinstance(r, BagRow) and r.modality == "both"]
+            if not candidates:
+                raise UserError(f"row {NESTED_BAG!r} chooses among both-modality bag:ROW rows; none is given")
+            by_row[NESTED_BAG] = {r["test"]: r for r in nested_bag(candidates, pair_runs, objects)}
+            self.settings["bag_candidates"] = candidates
         if SELECTED in self.rows:
-            candidates = [r.name for r in self.rows if r != SELECTED and r.modality == "both"]
+            candidates = [r.name for r in self.rows if isinstance(r, (TrainedRow, LateRow)) and r.modality == "both"]
             if not candidates:
                 raise UserError(f"row {SELECTED!r} chooses among both-modality rows; none is given")
             by_row[SELECTED] = {r["test"]: r for r in select_by_validation(candidates, by_row, folds)}
             self.settings["candidates"] = candidates
         self.timings["total_s"] = time.perf_counter() - t_start
-        ordered = [(r if r == SELECTED else r.name) for r in self.rows]
+        ordered = [_name(r) for r in self.rows]
         report = summarize({name: [by_row[name][f["test"]] for f in folds] for name in ordered}, self.settings,
                            self.timings)
         write_report(self.out, report)
         return report
+
+
+_WORKER: Experiment | None = None      # the experiment a forked worker process runs jobs of
+
+
+def _one_thread() -> None:
+    """A worker's torch runs on one thread: the workers themselves fill the cores."""
+    torch.set_num_threads(1)
+
+
+def _worker_do(job: tuple) -> dict:
+    return _WORKER._do(job)
+
+
+def _name(row) -> str:
+    return row if isinstance(row, str) else row.name
 
 
 def run_experiment(cfg: ExperimentConfig, backbone=None, preprocess=None, preprocess_id=None, log=None) -> dict:
@@ -312,11 +440,11 @@ def run_experiment(cfg: ExperimentConfig, backbone=None, preprocess=None, prepro
 # ------------------------------------------------------------------------------------------------ report
 
 def _row_info(name: str) -> dict:
-    if name == SELECTED:
-        return {"model": SELECTED, "modality": "both", "options": []}
+    if name in DERIVED:
+        return {"model": name, "modality": "both", "options": []}
     row = parse_row(name)
-    if isinstance(row, LateRow):
-        return {"model": row.model, "modality": "both", "options": []}
+    if isinstance(row, (LateRow, BagRow)):
+        return {"model": row.model, "modality": row.modality, "options": []}
     return {"model": row.model, "modality": row.modality, "options": list(row.options)}
 
 
@@ -334,7 +462,7 @@ def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> d
                "best_epochs": {r["test"]: r["best_epoch"] for r in mine},
                "train_seconds": sum(r["seconds"] for r in mine),
                "train_cpu_seconds": sum(r.get("cpu_seconds", math.nan) for r in mine)}
-        if name == SELECTED:
+        if name in DERIVED:
             row["chosen"] = {r["test"]: r["chosen"] for r in mine}
         if name.startswith("late:"):
             row["camera_gain"] = {r["test"]: r["gain"] for r in mine}
@@ -350,13 +478,27 @@ def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> d
             "interval": "Student t 95 % interval over the per-fold test accuracies (folds = held-out objects)"}
 
 
+BAGGING = "bag of the pair runs (last epoch) instead of one run (epoch chosen on one validation object)"
+NESTING = "configuration chosen on the other objects by the pair runs, bagged, instead of on one validation object"
+
+
 def ablation(rows: list[dict]) -> list[dict]:
     """For each trained row with options: the pooled accuracy its options add over the same model and modality
-    with fewer options, against each largest such subset that was run (one option where that row exists)."""
+    with fewer options, against each largest such subset that was run (one option where that row exists). For
+    each bag:ROW beside ROW, what bagging added; for the nested bag beside the one-object rule, what the rule
+    added."""
     acc = {r["row"]: r["pooled"]["accuracy"] for r in rows}
     out = []
     for r in rows:
-        if r["row"] == SELECTED or r["row"].startswith("late:"):
+        name = r["row"]
+        if name.startswith(BAG_PREFIX) and name[len(BAG_PREFIX):] in acc:
+            without = name[len(BAG_PREFIX):]
+            out.append({"row": name, "option": "bag", "change": BAGGING, "without": without,
+                        "delta": acc[name] - acc[without]})
+        if name == NESTED_BAG and SELECTED in acc:
+            out.append({"row": name, "option": "nested", "change": NESTING, "without": SELECTED,
+                        "delta": acc[name] - acc[SELECTED]})
+        if name in DERIVED or name.startswith(("late:", BAG_PREFIX)):
             continue
         base, opts = f"{r['model']}/{r['modality']}", list(r["options"])
         found: list[tuple] = []
@@ -369,7 +511,7 @@ def ablation(rows: list[dict]) -> list[dict]:
             added = [o for o in opts if o not in keep]
             without = base + "".join(f"+{o}" for o in keep)
             out.append({"row": r["row"], "option": "+".join(added), "without": without,
-                        "delta": acc[r["row"]] - acc[without]})
+                        "change": " + ".join(OPTIONS[o] for o in added), "delta": acc[r["row"]] - acc[without]})
     return out
 
 
@@ -408,11 +550,16 @@ def format_report(report: dict) -> str:
         cells = [_pct(r["fold_accuracy"].get(o)) for o in objects]
         lines.append(f"| {_label(r['row'])} | " + " | ".join(cells) + " |")
     for r in report["rows"]:
-        if "chosen" in r:
+        if r["row"] == SELECTED:
             lines += ["", f"Row \"{r['row']}\": the row chosen per fold on the validation object, among "
                           f"{', '.join(s.get('candidates', []))}:", ""]
             lines += [f"- {o} (validation {s['folds'][objects.index(o)]['val']}): "
                       f"{r['chosen'][o]}, validation accuracy {_pct(r['val_accuracy'][o])}" for o in objects]
+        if r["row"] == NESTED_BAG:
+            lines += ["", f"Row \"{r['row']}\": the configuration chosen per fold on the other objects (each "
+                          f"scored by the pair run that never saw it or the fold's object), among "
+                          f"{', '.join(s.get('bag_candidates', []))}:", ""]
+            lines += [f"- {o}: {r['chosen'][o]}, inner accuracy {_pct(r['val_accuracy'][o])}" for o in objects]
         if "camera_gain" in r:
             lines += ["", f"Row \"{r['row']}\": camera weight g chosen per fold on validation (from "
                           f"{', '.join(str(g) for g in LATE_GAINS)}): "
@@ -421,8 +568,7 @@ def format_report(report: dict) -> str:
         lines += ["", "Ablation: pooled accuracy a change adds over the same row without it (points):", "",
                   "| row | change | without it | accuracy added |", "|---|---|---|---:|"]
         for a in report["ablation"]:
-            change = " + ".join(OPTIONS[o] for o in a["option"].split("+"))
-            lines.append(f"| {a['row']} | {change} | {a['without']} | {100 * a['delta']:+.2f} |")
+            lines.append(f"| {a['row']} | {a['change']} | {a['without']} | {100 * a['delta']:+.2f} |")
     lines += ["", f"95 % CI: {report['interval']}."]
     t = report.get("timings") or {}
     if t.get("total_s") is not None:

@@ -22,7 +22,11 @@ made on the fold's VALIDATION object only (the held-out object never influences 
   accuracy (ties: lower validation log-loss, then the smaller g). g = 0 ignores a useless camera.
 - SELECTED (`selected by validation`): per fold, the candidate row (every both-modality row) with the highest
   validation accuracy (ties: lower validation loss, then the earlier row); its test windows are the fold's.
-  This is the experiment's default configuration and the first row of its table.
+- `bag:TRAINED_ROW`: per fold, the bag of that configuration's pair runs that never saw the fold's object (their
+  mean log-odds; rig.learning.pair_bags): no choice at all.
+- NESTED_BAG (`nested bag`): per fold, the bag of the `bag:` configuration with the best inner score over the
+  other objects (rig.learning.pair_bags). This is the experiment's default configuration and the first row of
+  its table; SELECTED is the older one-validation-object rule beside it.
 """
 from __future__ import annotations
 
@@ -33,6 +37,7 @@ import numpy as np
 
 from rig.errors import UserError
 from rig.learning.evaluate import compute_metrics
+from rig.learning.pair_bags import BAG_PREFIX, log_loss
 from rig.models import ARCHS, MODALITIES
 
 SELECTED = "selected by validation"
@@ -87,9 +92,28 @@ class LateRow:
     model: str = "late fusion"
 
 
+@dataclass(frozen=True)
+class BagRow:
+    """The bag of one trained configuration's pair runs (rig.learning.pair_bags)."""
+
+    name: str
+    config: TrainedRow
+    model: str = "bag"
+
+    @property
+    def modality(self) -> str:
+        return self.config.modality
+
+
 def parse_row(name: str):
-    """A TrainedRow or LateRow from its name; SELECTED is not parsed here. Bad names raise UserError."""
+    """A TrainedRow, LateRow or BagRow from its name; SELECTED and NESTED_BAG are not parsed here. Bad names
+    raise UserError."""
     name = name.strip()
+    if name.startswith(BAG_PREFIX):
+        config = parse_row(name[len(BAG_PREFIX):])
+        if not isinstance(config, TrainedRow):
+            raise UserError(f"row {name!r}: a bag is bag:TRAINED_ROW (a MODEL/MODALITY row)")
+        return BagRow(BAG_PREFIX + config.name, config)
     if name.startswith(LATE_PREFIX):
         parts = name[len(LATE_PREFIX):].split("&")
         if len(parts) != 2:
@@ -117,21 +141,28 @@ def parse_row(name: str):
 
 
 def trained_rows(rows) -> list[TrainedRow]:
-    """The trained rows that `rows` (parsed) need, each once, in order (late fusion pulls in its two)."""
+    """The trained rows that `rows` (parsed) need as per-fold runs, each once, in order (late fusion pulls in
+    its two; a bag needs pair runs instead, see pair_configs)."""
     out: list[TrainedRow] = []
     for r in rows:
+        if isinstance(r, BagRow):
+            continue
         for t in ([r.tactile, r.visual] if isinstance(r, LateRow) else [r]):
             if t.name not in [o.name for o in out]:
                 out.append(t)
     return out
 
 
+def pair_configs(rows) -> list[TrainedRow]:
+    """The configurations that `rows` (parsed) need pair runs of, each once, in order."""
+    out: list[TrainedRow] = []
+    for r in rows:
+        if isinstance(r, BagRow) and r.config not in out:
+            out.append(r.config)
+    return out
+
+
 # ------------------------------------------------------------------------------------------ derived rows
-
-def _log_loss(y: np.ndarray, z: np.ndarray) -> float:
-    """Mean binary cross-entropy of labels y (1 = stable) under log-odds z."""
-    return float(np.mean(np.logaddexp(0.0, -z) * y + np.logaddexp(0.0, z) * (1 - y)))
-
 
 def late_fusion(row: LateRow, tactile: dict, visual: dict) -> dict:
     """One fold of a late-fusion row from the fold results of its tactile and visual rows."""
@@ -146,7 +177,7 @@ def late_fusion(row: LateRow, tactile: dict, visual: dict) -> dict:
     best = None
     for g in LATE_GAINS:
         z = zt_v + g * zv_v
-        key = (float(np.mean((z > 0) == (yv == 1))), -_log_loss(yv, z), -g)
+        key = (float(np.mean((z > 0) == (yv == 1))), -log_loss(yv, z), -g)
         if best is None or key > best[0]:
             best = (key, g)
     (val_acc, neg_loss, _), g = best
