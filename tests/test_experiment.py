@@ -17,6 +17,7 @@ from rig.errors import UserError
 from rig.learning.experiment import ExperimentConfig, ablation, fold_plan, run_experiment, t_interval
 from rig.learning.experiment_rows import SELECTED, late_fusion, parse_row, select_by_validation
 from rig.learning.gelsight_flow import FEATURE_DIM, GRID, FlowExtractor, flow_features
+from rig.learning.pair_bags import NESTED_BAG
 from tests.conftest_learning import TinyBackbone, tiny_preprocess
 
 TINY = {"preprocess": tiny_preprocess, "preprocess_id": "tiny"}
@@ -63,8 +64,9 @@ def data(tmp_path_factory):
 
 
 def _cfg(data, out, **kw):
+    # jobs 2: the runs go through the worker processes even on a one-core machine
     return ExperimentConfig(data=str(data), out=str(out), **{"epochs": 1, "seq_len": 4, "progress": False,
-                                                             "rows": list(ROWS), **kw})
+                                                             "rows": list(ROWS), "jobs": 2, **kw})
 
 
 @pytest.fixture(scope="module")
@@ -273,13 +275,19 @@ def test_cli_refuses_missing_data_and_unknown_rows(data, tmp_path, monkeypatch, 
     assert _cli(["experiment", "li2018", "--data", str(data), "--out", str(tmp_path / "e3"), "--rows",
                  "cnn-mstcn/both+k9", "--no-progress"], monkeypatch) == 2
     assert "unknown" in capsys.readouterr().err
+    assert _cli(["experiment", "li2018", "--data", str(data), "--out", str(tmp_path / "e4"), "--jobs", "0",
+                 "--no-progress"], monkeypatch) == 2
+    assert "--jobs must be at least 1" in capsys.readouterr().err
+    assert _cli(["experiment", "li2018", "--data", str(data), "--out", str(tmp_path / "e5"), "--rows",
+                 "nested bag,cnn-lstm/both,bag:cnn-lstm/tactile", "--no-progress"], monkeypatch) == 2
+    assert "both-modality bag:ROW" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(not (SAMPLE / "data" / "object001_result.dat").exists(), reason="shared Li sample not present")
 def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys):
-    """`rig import li2018` then `rig experiment li2018` (the paper's row, marker flow, late fusion, the selection;
-    the table printed) on the shared sample's two grasps under three object names (leave-one-object-out needs
-    three); the backbone is the tiny stand-in."""
+    """`rig import li2018` then `rig experiment li2018` (the nested bag and a bag, the paper's row, marker flow,
+    late fusion, the selection; the table printed) on the shared sample's two grasps under three object names
+    (leave-one-object-out and the pair runs need three); the backbone is the tiny stand-in."""
     src = tmp_path / "src" / "data"
     for obj in ("object001", "object002", "object003"):
         for folder in (SAMPLE / "data" / "object001").iterdir():
@@ -288,7 +296,7 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
                 os.symlink(f, src / obj / folder.name / f.name)
         (src / f"{obj}_result.dat").write_text((SAMPLE / "data" / "object001_result.dat").read_text())
     assert _cli(["import", "li2018", str(tmp_path / "src"), "--data", str(tmp_path / "data")], monkeypatch) == 0
-    rows = [SELECTED, "cnn-mstcn/both", "cnn-lstm/tactile+flow", "cnn-lstm/visual",
+    rows = [NESTED_BAG, "bag:cnn-lstm/both", SELECTED, "cnn-mstcn/both", "cnn-lstm/tactile+flow", "cnn-lstm/visual",
             "late:cnn-lstm/tactile+flow&cnn-lstm/visual"]
     argv = ["experiment", "li2018", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "exp"),
             "--epochs", "1", "--rows", ",".join(rows), "--no-progress"]
@@ -296,9 +304,22 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
     printed = capsys.readouterr().out
     assert f"| {SELECTED} | both |" in printed and "| cnn-mstcn/both (the paper's network) | both |" in printed and "79.28" in printed
     saved = json.loads((tmp_path / "exp" / "results.json").read_text())
-    assert [r["row"] for r in saved["rows"]] == rows and saved["default"] == SELECTED
+    assert [r["row"] for r in saved["rows"]] == rows and saved["default"] == NESTED_BAG
+    assert f"| {NESTED_BAG} | both |" in printed
     assert all(r["pooled"]["n"] == 3 * 2 * 14 for r in saved["rows"])     # 2 grasps x 14 windows per fold
-    assert set(saved["rows"][0]["chosen"].values()) <= set(saved["settings"]["candidates"])
+    assert set(saved["rows"][0]["chosen"].values()) == {"cnn-lstm/both"} == set(saved["settings"]["bag_candidates"])
+    assert set(saved["rows"][2]["chosen"].values()) <= set(saved["settings"]["candidates"])
+    pairs = sorted(p.name for p in (tmp_path / "exp" / "pairs" / "cnn-lstm_both").iterdir())
+    assert pairs == ["object001+object002", "object001+object003", "object002+object003"]
+    for key in pairs:                       # a pair run trains on the third object only, predicts the two
+        held_out = key.split("+")
+        run = tmp_path / "exp" / "pairs" / "cnn-lstm_both" / key
+        trained_on = json.loads((run / "config.json").read_text())["dataset"]["objects"]
+        assert [o for o, s in trained_on.items() if s == "train"] == sorted({"object001", "object002",
+                                                                             "object003"} - set(held_out))
+        result = json.loads((run / "result.json").read_text())
+        assert sorted(result["windows"]) == held_out and result["epoch"] == 1
+        assert all({t.split("/")[0] for t in result["windows"][o]["trial"]} == {o} for o in held_out)
     flow = FlowExtractor().name
     flow_dirs = [p for p in (tmp_path / "exp" / "cache").iterdir() if p.name.startswith(flow)]
     assert len(flow_dirs) == 1 and len(list(flow_dirs[0].glob("*.npz"))) == 3 * 2

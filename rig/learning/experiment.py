@@ -164,6 +164,12 @@ class Experiment:
         parsed = [r for r in self.rows if r not in DERIVED]
         self.trained = trained_rows(parsed)
         self.paired = pair_configs(parsed)
+        self.bag_candidates = [r.config.name for r in parsed if isinstance(r, BagRow) and r.modality == "both"]
+        self.candidates = [r.name for r in parsed if isinstance(r, (TrainedRow, LateRow)) and r.modality == "both"]
+        if NESTED_BAG in self.rows and not self.bag_candidates:
+            raise UserError(f"row {NESTED_BAG!r} chooses among both-modality bag:ROW rows; none is given")
+        if SELECTED in self.rows and not self.candidates:
+            raise UserError(f"row {SELECTED!r} chooses among both-modality rows; none is given")
         self.backbone, self.preprocess, self.preprocess_id = backbone, preprocess, preprocess_id
         self.injected = backbone is not None          # tests pass a stand-in backbone
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -397,17 +403,11 @@ class Experiment:
             if isinstance(row, BagRow):
                 by_row[row.name] = {o: bag_fold(row.name, pair_runs[row.config.name], o, objects) for o in objects}
         if NESTED_BAG in self.rows:
-            candidates = [r.config.name for r in self.rows if isinstance(r, BagRow) and r.modality == "both"]
-            if not candidates:
-                raise UserError(f"row {NESTED_BAG!r} chooses among both-modality bag:ROW rows; none is given")
-            by_row[NESTED_BAG] = {r["test"]: r for r in nested_bag(candidates, pair_runs, objects)}
-            self.settings["bag_candidates"] = candidates
+            by_row[NESTED_BAG] = {r["test"]: r for r in nested_bag(self.bag_candidates, pair_runs, objects)}
+            self.settings["bag_candidates"] = self.bag_candidates
         if SELECTED in self.rows:
-            candidates = [r.name for r in self.rows if isinstance(r, (TrainedRow, LateRow)) and r.modality == "both"]
-            if not candidates:
-                raise UserError(f"row {SELECTED!r} chooses among both-modality rows; none is given")
-            by_row[SELECTED] = {r["test"]: r for r in select_by_validation(candidates, by_row, folds)}
-            self.settings["candidates"] = candidates
+            by_row[SELECTED] = {r["test"]: r for r in select_by_validation(self.candidates, by_row, folds)}
+            self.settings["candidates"] = self.candidates
         self.timings["total_s"] = time.perf_counter() - t_start
         ordered = [_name(r) for r in self.rows]
         report = summarize({name: [by_row[name][f["test"]] for f in folds] for name in ordered}, self.settings,
