@@ -74,3 +74,13 @@ def test_ties_go_to_the_lower_inner_loss_then_the_earlier_candidate():
             "sure_too": _runs(lambda key, o: sure)}
     assert {f["chosen"] for f in nested_bag(["unsure", "sure", "sure_too"], runs, OBJECTS)} == {"sure"}
     assert inner_score(runs["sure"], "object005", OBJECTS)["n"] == 7 * 4
+
+
+def test_a_rows_fold_shares_add_up_to_the_time_of_its_pair_runs():
+    runs = _runs(lambda key, o: [1.0, 1.0, -1.0, -1.0])
+    for i, r in enumerate(runs.values()):
+        r["cpu_seconds"], r["seconds"] = float(i), 2.0 * i
+    folds = [bag_fold("bag:x", runs, o, OBJECTS) for o in OBJECTS]
+    assert sum(f["cpu_seconds"] for f in folds) == pytest.approx(sum(range(28)))
+    nested = nested_bag(["x", "y"], {"x": runs, "y": runs}, OBJECTS)
+    assert sum(f["seconds"] for f in nested) == pytest.approx(2 * 2 * sum(range(28)))

@@ -63,10 +63,20 @@ def inner_score(runs: dict[str, dict], test: str, objects: list[str]) -> dict:
     return {"accuracy": float(np.mean((z > 0) == (y == 1))), "loss": log_loss(y, z), "n": int(len(y))}
 
 
+def _members(runs: dict[str, dict], test: str, objects: list[str]) -> list[dict]:
+    return [runs[pair_key(test, a)] for a in objects if a != test]
+
+
+def _cost_share(members: list[dict]) -> dict:
+    """Half of the members' training time: every pair run is a member of two folds' bags, so the shares of a
+    row's folds add up to the time of its pair runs."""
+    return {k: sum(m.get(k) or 0.0 for m in members) / 2 for k in ("seconds", "cpu_seconds")}
+
+
 def bag_fold(name: str, runs: dict[str, dict], test: str, objects: list[str]) -> dict:
     """The fold result (the shape summarize reads) of the bag of the runs of the pairs {test, a}: mean log-odds
     on test's windows; val_acc / val_loss are the configuration's inner score."""
-    members = [runs[pair_key(test, a)] for a in objects if a != test]
+    members = _members(runs, test, objects)
     windows = [m["windows"][test] for m in members]
     for w in windows[1:]:
         if (w["trial"], w["start"], w["y_true"]) != (windows[0]["trial"], windows[0]["start"], windows[0]["y_true"]):
@@ -81,13 +91,13 @@ def bag_fold(name: str, runs: dict[str, dict], test: str, objects: list[str]) ->
             "windows": {"trial": windows[0]["trial"], "start": windows[0]["start"], "y_true": y_true,
                         "y_pred": y_pred, "log_odds": [round(float(v), 5) for v in z],
                         "p_stable": [round(float(1 / (1 + math.exp(-v))), 5) for v in z]},
-            "seconds": 0.0, "cpu_seconds": 0.0}
+            **_cost_share(members)}
 
 
 def nested_bag(candidates: list[str], runs: dict[str, dict[str, dict]], objects: list[str]) -> list[dict]:
     """Per outer fold: the candidate configuration with the best inner score (ties: lower inner log-loss, then
     the earlier candidate), and that configuration's bag as the fold's prediction. `runs`: configuration ->
-    pair key -> pair result."""
+    pair key -> pair result. A fold's time is its share of every candidate's pair runs."""
     out = []
     for test in sorted(objects):
         best = None
@@ -97,5 +107,6 @@ def nested_bag(candidates: list[str], runs: dict[str, dict[str, dict]], objects:
             if best is None or key > best[0]:
                 best = (key, name)
         chosen = bag_fold(NESTED_BAG, runs[best[1]], test, objects)
-        out.append({**chosen, "chosen": best[1]})
+        shares = [_cost_share(_members(runs[name], test, objects)) for name in candidates]
+        out.append({**chosen, "chosen": best[1], **{k: sum(s[k] for s in shares) for k in shares[0]}})
     return out
