@@ -20,7 +20,7 @@ OUT/folds/<test object>/             that fold's dataset manifest (rig.learning.
 OUT/runs/<row>/<test>/               one run (rig.learning.train) + result.json (its validation and test predictions)
 OUT/pair-folds/<a>+<b>/              the dataset manifest of a pair run (objects a and b held out)
 OUT/pairs/<row>/<a>+<b>/             one pair run (last epoch) + result.json (its predictions on a and on b)
-OUT/results.md, OUT/results.json     the table (first row: the default, selected by validation), per-object
+OUT/results.md, OUT/results.json     the table (first row: the default, the nested bag), per-object
                                      accuracies, 95 % intervals, the ablation, the per-fold choices
 ```
 
@@ -42,8 +42,8 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass, field
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
 from itertools import combinations
 from pathlib import Path
 
