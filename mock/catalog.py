@@ -6,9 +6,10 @@ the key, so the CLI can print it as one line.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+from drivers.toml_file import read_toml
 
 CATEGORIES = ("prism", "sphere", "cylinder", "composite")
 DEFAULT_CATALOG = Path(__file__).with_name("objects.toml")
@@ -90,17 +91,8 @@ def parse_object(name: str, table: dict) -> ObjectSpec:
 
 def load_catalog(path: str | Path | None = None) -> dict[str, ObjectSpec]:
     path = Path(path) if path is not None else DEFAULT_CATALOG
-    try:
-        raw = tomllib.loads(path.read_bytes().decode("utf-8"))
-    except FileNotFoundError:
-        raise CatalogError(f"object catalog {path} not found (pass --objects FILE)") from None
-    except IsADirectoryError:
-        raise CatalogError(f"object catalog {path} is a folder (pass --objects FILE)") from None
-    except UnicodeDecodeError as exc:
-        raise CatalogError(f"object catalog {path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
-                           f"{exc.start}); save it as UTF-8") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CatalogError(f"object catalog {path} is not valid TOML: {exc}") from None
+    raw = read_toml(path, "object catalog", CatalogError, missing_hint="pass --objects FILE",
+                    fix_hint="fix it, or pass another catalog with --objects FILE")
     if not raw:
         raise CatalogError(f"object catalog {path} holds no objects")
     try:

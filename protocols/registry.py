@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import tomllib
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
 import tomli_w
 
+from drivers.toml_file import read_toml
 from protocols.hooks import ProtocolError
 from protocols.trial_files import atomic_write_bytes
 
@@ -106,13 +106,8 @@ def load_registry(data_dir: Path | str) -> dict[str, ObjectInfo]:
     path = registry_path(data_dir)
     if not path.exists():
         return {}
-    try:
-        raw = tomllib.loads(path.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise ProtocolError(f"{path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
-                            f"save it as UTF-8 or restore it") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ProtocolError(f"{path} is not valid TOML ({exc}); fix or remove it") from None
+    raw = read_toml(path, "object registry", ProtocolError, missing_hint="restore it",
+                    fix_hint="fix or remove it (then recalibrate its objects)")
     return {name: ObjectInfo.from_table(name, t, str(path)) for name, t in raw.items()}
 
 

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from drivers.config_section import ConfigError, Section, default_of, describe, setting
+from drivers.toml_file import read_toml
 from drivers.settings import ArmSettings, CameraSettings, GripperSettings, TactileSettings
 from protocols.settings import (EvidenceSettings, ProtocolSettings, RecordingSettings, SafetySettings, TrialSettings,
                                 check_reach)
@@ -99,19 +99,8 @@ def load_config(path: str | Path | None = None) -> RigConfig:
     if path is None:
         return RigConfig()
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} not found (create one with `rig config init {path}`)") from None
-    except IsADirectoryError:
-        raise ConfigError(f"config file {path} is a folder; pass --config FILE") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
-                          f"save it as UTF-8 or write a fresh one with `rig config init`") from None
-    try:
-        tables = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    tables = read_toml(path, "config file", ConfigError, missing_hint=f"create one with `rig config init {path}`",
+                       fix_hint="fix it, or write a fresh one with `rig config init`")
     try:
         return RigConfig.from_tables(tables)
     except ConfigError as exc:

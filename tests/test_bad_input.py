@@ -202,6 +202,15 @@ def test_non_utf8_bytes_name_the_file(tmp_path, capsys, data, which):
     assert _snapshot(tmp_path) == before
 
 
+def test_sim_collect_refuses_a_damaged_registry_before_it_starts(tmp_path, capsys, data):
+    """The registry was read with a bare TOML parse here once: a damaged file gave a traceback mid-run."""
+    (data / "objects.toml").write_text("[cube\n")
+    before = _snapshot(tmp_path)
+    assert _rig("sim-collect", "--names", "apple", "--data", data) == 2
+    _one_error_line(capsys, str(data / "objects.toml"), "not valid TOML")
+    assert _snapshot(tmp_path) == before
+
+
 # ------------------------------------------------------------------------------------------------ registry
 
 @pytest.mark.parametrize("line, needle", [

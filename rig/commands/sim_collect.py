@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from protocols.registry import load_registry
 from rig.commands.acquire_common import check_data_dir
 from rig.commands.common import load_catalog_from_cfg, load_cfg_from_args
 from rig.errors import UserError
@@ -57,10 +58,8 @@ def _object_commands(args, name: str, data: Path) -> list[list[str]]:
     if args.objects:
         common += ["--objects", args.objects]
     cmds = []
-    import tomllib
-    reg = data / "objects.toml"
-    known = tomllib.loads(reg.read_text()) if reg.exists() else {}
-    if known.get(name, {}).get("critical_width_mm") is None:
+    known = load_registry(data)
+    if name not in known or known[name].critical_width_mm is None:
         cmds.append(base + ["calibrate-critical-width"] + common)
     collect = base + ["collect"] + common + (["--trials", str(args.trials)] if args.trials else [])
     session = data / name / "session.json"
@@ -76,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     names = pick_objects(load_catalog_from_cfg(cfg), args.names, args.count)
     if args.jobs < 1:
         raise UserError("--jobs must be at least 1")
+    load_registry(data)           # a damaged registry is refused before any object's folder or process exists
     data.mkdir(parents=True, exist_ok=True)
     pending = list(names)
     running: dict[str, tuple[subprocess.Popen, list, object]] = {}
