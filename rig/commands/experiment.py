@@ -44,8 +44,6 @@ def _li2018(args: argparse.Namespace) -> int:
     from rig.learning.experiment import DEFAULT_ROWS, ExperimentConfig, format_report, run_experiment
     if args.epochs < 1 or args.batch_size < 1 or args.seq_len < 1 or not args.lr > 0:
         raise UserError("--epochs, --batch-size and --seq-len must be at least 1 and --lr above 0")
-    if args.jobs is not None and args.jobs < 1:
-        raise UserError("--jobs must be at least 1")
     rows = [c.strip() for c in args.rows.split(",") if c.strip()] if args.rows else list(DEFAULT_ROWS)
     cfg = ExperimentConfig(data=args.data, out=args.out, epochs=args.epochs, lr=args.lr,
                            batch_size=args.batch_size, seq_len=args.seq_len, seed=args.seed,
