@@ -320,6 +320,10 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
         result = json.loads((run / "result.json").read_text())
         assert sorted(result["windows"]) == held_out and result["epoch"] == 1
         assert all({t.split("/")[0] for t in result["windows"][o]["trial"]} == {o} for o in held_out)
+        # the per-epoch log-odds (one epoch here) are those of the model the run ended with
+        assert all(w["log_odds_by_epoch"] == [w["log_odds"]] for w in result["windows"].values())
+        assert sorted(json.loads((run / "held_out_by_epoch.json").read_text())) == ["1"]
+    assert "after epoch 1" in printed and saved["rows"][0]["best_epochs"] == {o: 1 for o in saved["rows"][0]["chosen"]}
     flow = FlowExtractor().name
     flow_dirs = [p for p in (tmp_path / "exp" / "cache").iterdir() if p.name.startswith(flow)]
     assert len(flow_dirs) == 1 and len(list(flow_dirs[0].glob("*.npz"))) == 3 * 2
@@ -328,6 +332,11 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
     capsys.readouterr()
     assert _cli(argv, monkeypatch) == 0                                 # a rerun trains nothing
     assert "test accuracy" not in capsys.readouterr().err
+    settings = tmp_path / "exp" / "experiment.json"                     # an OUT whose pair runs kept the last
+    old = json.loads(settings.read_text())                             # epoch only (before they kept each)
+    settings.write_text(json.dumps({**old, "pair_predictions": None}))
+    assert _cli(argv, monkeypatch) == 2
+    assert "pair_predictions differ" in capsys.readouterr().err
 
 
 class _ShiftedGel:

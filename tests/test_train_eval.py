@@ -33,8 +33,9 @@ def ds(tmp_path_factory):
 
 def _train(ds, out, **kw):
     bb = kw.pop("backbone", None) or TinyBackbone()
+    after_epoch = kw.pop("after_epoch", None)
     cfg = TrainConfig(dataset=str(ds.root), out=str(out), progress=False, **{"epochs": 4, **kw})
-    return train(cfg, backbone=bb, **TINY), bb
+    return train(cfg, backbone=bb, after_epoch=after_epoch, **TINY), bb
 
 
 def test_learns_and_keeps_best_validation_checkpoint(ds, tmp_path):
@@ -60,14 +61,27 @@ def test_learns_and_keeps_best_validation_checkpoint(ds, tmp_path):
     assert saved["accuracy"] == m["accuracy"] and (tmp_path / "run" / "confusion.png").exists()
 
 
+def _weights_sum(model) -> float:
+    return float(sum(p.detach().double().sum() for p in model.state_dict().values()))
+
+
 def test_resume_continues_to_the_same_result(ds, tmp_path):
-    _train(ds, tmp_path / "full", epochs=3, model="cnn-tcn")
-    _train(ds, tmp_path / "part", epochs=1, model="cnn-tcn")
+    seen = {"full": [], "part": []}                  # after_epoch's calls: (epoch, the model's weights)
+    _train(ds, tmp_path / "full", epochs=3, model="cnn-tcn",
+           after_epoch=lambda e, m: seen["full"].append((e, _weights_sum(m))))
+    _train(ds, tmp_path / "part", epochs=1, model="cnn-tcn",
+           after_epoch=lambda e, m: seen["part"].append((e, _weights_sum(m))))
     with pytest.raises(UserError, match="already holds a run"):
         _train(ds, tmp_path / "part", epochs=3, model="cnn-tcn")
     with pytest.raises(UserError, match="another model"):
         _train(ds, tmp_path / "part", epochs=3, model="cnn-lstm", resume=True)
-    _train(ds, tmp_path / "part", epochs=3, model="cnn-tcn", resume=True)
+    _train(ds, tmp_path / "part", epochs=3, model="cnn-tcn", resume=True,
+           after_epoch=lambda e, m: seen["part"].append((e, _weights_sum(m))))
+    # once per epoch, the resumed run only for the epochs it trains, each time with the model that epoch saved
+    assert [e for e, _ in seen["part"]] == [e for e, _ in seen["full"]] == [1, 2, 3]
+    assert [w for _, w in seen["part"]] == pytest.approx([w for _, w in seen["full"]], rel=1e-6)
+    last = torch.load(tmp_path / "part" / "last.pt", weights_only=True)["model"]
+    assert float(sum(v.double().sum() for v in last.values())) == pytest.approx(seen["part"][-1][1], rel=1e-9)
     full = read_curve(tmp_path / "full" / "curve.csv")
     part = read_curve(tmp_path / "part" / "curve.csv")
     assert [r["epoch"] for r in part] == [1, 2, 3]

@@ -6,8 +6,8 @@ must not see the test object, so inside each fold one further training object is
 (rotating: fold k tests object k and validates on object k+1): the best epoch, late fusion's camera weight and
 the configuration of the "selected by validation" row (rig.learning.experiment_rows) are chosen on it alone.
 The default row, "nested bag", replaces that one-object choice by a less noisy one (rig.learning.pair_bags): one
-run per pair of held-out objects and candidate configuration, the configuration chosen on the 7 other objects
-of a fold, and the fold's prediction the bag of the 7 runs that never saw its object.
+run per pair of held-out objects and candidate configuration, the configuration and the epoch chosen on the 7
+other objects of a fold, and the fold's prediction the bag of the 7 runs that never saw its object.
 
 Every fold and every row reads the shared feature caches (OUT/cache/: camera frames, raw GelSight frames and
 GelSight change images through the same frozen backbone, each frame once), so the runs cost only their small
@@ -19,7 +19,8 @@ OUT/cache/<key>/                     the shared feature caches (rig.learning.fea
 OUT/folds/<test object>/             that fold's dataset manifest (rig.learning.datasets, cache_root = OUT)
 OUT/runs/<row>/<test>/               one run (rig.learning.train) + result.json (its validation and test predictions)
 OUT/pair-folds/<a>+<b>/              the dataset manifest of a pair run (objects a and b held out)
-OUT/pairs/<row>/<a>+<b>/             one pair run (last epoch) + result.json (its predictions on a and on b)
+OUT/pairs/<row>/<a>+<b>/             one pair run + result.json (its predictions on a and on b after every
+                                     epoch; held_out_by_epoch.json holds them while it trains)
 OUT/results.md, OUT/results.json     the table (first row: the default, the nested bag), per-object
                                      accuracies, 95 % intervals, the ablation, the per-fold choices
 ```
@@ -59,7 +60,7 @@ from rig.learning.experiment_rows import (LATE_GAINS, OPTIONS, SELECTED, BagRow,
                                           pair_configs, parse_row, select_by_validation, trained_rows)
 from rig.learning.features import FeatureCache, default_preprocess, flow_cache, window_needs
 from rig.learning.gelsight_flow import FLOW_SOURCE
-from rig.learning.pair_bags import BAG_PREFIX, NESTED_BAG, bag_fold, nested_bag, pair_plan
+from rig.learning.pair_bags import BAG_PREFIX, NESTED_BAG, bag_fold, choose_epoch, nested_bag, pair_plan
 from rig.learning.train import TrainConfig, train
 from rig.learning.window_bank import WindowBank, predict
 from rig.models.checkpoint import load_checkpoint
@@ -94,9 +95,12 @@ _T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 
          2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
          2.045, 2.042]
 RESULT = "result.json"
+EPOCH_RECORD = "held_out_by_epoch.json"   # a pair run's log-odds on its two held-out objects, per epoch
+PAIR_PREDICTIONS = "every epoch"          # what a pair run keeps (bound: older OUTs kept the last epoch only)
 SETTINGS = "experiment.json"
 # Settings that change the numbers: a rerun into the same OUT must match them (rows are per-row folders).
-_BINDING = ("data", "seq_len", "epochs", "lr", "batch_size", "seed", "backbone", "backbone_weights", "folds")
+_BINDING = ("data", "seq_len", "epochs", "lr", "batch_size", "seed", "backbone", "backbone_weights", "folds",
+            "pair_predictions")
 
 
 @dataclass
@@ -252,7 +256,7 @@ class Experiment:
         kind, row, key = job
         return (self.run_dir(row, key) if kind == "fold" else self.pair_dir(row, key)) / RESULT
 
-    def _train_head(self, row: TrainedRow, ds, run: Path) -> dict:
+    def _train_head(self, row: TrainedRow, ds, run: Path, after_epoch=None) -> dict:
         """Train (or resume from its last.pt) one run of `row` on `ds` into `run`; returns train's summary."""
         resume = (run / "last.pt").exists()
         if run.exists() and not resume:
@@ -264,13 +268,17 @@ class Experiment:
                            seed=self.cfg.seed, resume=resume, device="cpu", progress=False,
                            kernels=row.kernels, relative=row.relative, tactile_source=row.tactile_source,
                            class_weights=row.class_weights, plot=False)
-        return train(tcfg, backbone=self.backbone, preprocess=self.preprocess, preprocess_id=self.preprocess_id)
+        return train(tcfg, backbone=self.backbone, preprocess=self.preprocess, preprocess_id=self.preprocess_id,
+                     after_epoch=after_epoch)
 
-    def _predict(self, net, row: TrainedRow, ds, split: str) -> dict:
-        """The run's predictions on every window of one split: labels, log-odds of stable, mean loss."""
+    def _bank(self, row: TrainedRow, ds, split: str) -> WindowBank:
+        """Every window of one split of `ds`, with the cached features `row` reads."""
         uses_visual = row.modality in ("visual", "both")
-        bank = WindowBank(ds, split, self.caches["color"] if uses_visual else None, row.tactile_source is not None,
+        return WindowBank(ds, split, self.caches["color"] if uses_visual else None, row.tactile_source is not None,
                           self.caches.get(row.tactile_source))
+
+    def _predict(self, net, bank: WindowBank) -> dict:
+        """The run's predictions on every window of one bank: labels, log-odds of stable, mean loss."""
         probs, loss = predict(net, bank, torch.device("cpu"))
         logp = torch.log(probs.clamp(min=1e-12))
         return {"trial": bank.trials, "start": bank.starts, "y_true": bank.labels.tolist(),
@@ -283,7 +291,7 @@ class Experiment:
         run = self.run_dir(row, test)
         summary = self._train_head(row, ds, run)
         net, _, _ = load_checkpoint(run / "checkpoint.pt")
-        val, test_w = (self._predict(net, row, ds, split) for split in ("val", "test"))
+        val, test_w = (self._predict(net, self._bank(row, ds, split)) for split in ("val", "test"))
         return {"row": row.name, "model": row.model, "modality": row.modality, "options": list(row.options),
                 "test": fold["test"], "val": fold["val"], "train": fold["train"],
                 "best_epoch": summary["best"]["epoch"], "val_acc": summary["best"]["val_acc"],
@@ -292,23 +300,36 @@ class Experiment:
                 "val_windows": {k: val[k] for k in ("y_true", "log_odds")}}
 
     def _pair_run(self, row: TrainedRow, key: str) -> dict:
-        """One pair run: its LAST epoch's log-odds on both held-out objects (no object to choose an epoch on;
-        the checkpoint train keeps by its "val" object is not used)."""
+        """One pair run: its log-odds on both held-out objects after every epoch (the epoch is chosen later, per
+        outer fold, on the other objects: rig.learning.pair_bags) and after the last. The per-epoch record
+        (EPOCH_RECORD, written before last.pt records the epoch) survives a crash with the run's last.pt."""
         pair, ds = self.pair_of[key], self.pair_datasets[key]
         run = self.pair_dir(row, key)
-        self._train_head(row, ds, run)
+        a, b = pair["held_out"]                       # the pair's dataset tests a and "validates" on b
+        banks = {a: self._bank(row, ds, "test"), b: self._bank(row, ds, "val")}
+        record_path = run / EPOCH_RECORD
+        record = json.loads(record_path.read_text()) if (run / "last.pt").exists() and record_path.exists() else {}
+
+        def keep_epoch(epoch: int, model) -> None:
+            record[str(epoch)] = {o: self._predict(model, bank)["log_odds"] for o, bank in banks.items()}
+            atomic_write_json(record_path, record)
+
+        self._train_head(row, ds, run, after_epoch=keep_epoch)
+        missing = [e for e in range(1, self.cfg.epochs + 1) if str(e) not in record]
+        if missing:
+            raise RuntimeError(f"{run}: no held-out log-odds for epochs {missing}; delete the folder to rerun it")
         net, _, _ = load_checkpoint(run / "checkpoint.pt")
         last = torch.load(run / "last.pt", map_location="cpu", weights_only=True)
         if last["epoch"] != self.cfg.epochs:
             raise RuntimeError(f"{run}: last.pt holds epoch {last['epoch']}, not the last ({self.cfg.epochs})")
         net.load_state_dict(last["model"])
-        a, b = pair["held_out"]                       # the pair's dataset tests a and "validates" on b
         windows = {}
-        for obj, split in ((a, "test"), (b, "val")):
-            w = self._predict(net, row, ds, split)
+        for obj, bank in banks.items():
+            w = self._predict(net, bank)
             windows[obj] = {"trial": w["trial"], "start": w["start"], "y_true": w["y_true"],
                             "log_odds": w["log_odds"], "loss": w["loss"],
-                            "accuracy": compute_metrics(w["y_true"], w["y_pred"])["accuracy"]}
+                            "accuracy": compute_metrics(w["y_true"], w["y_pred"])["accuracy"],
+                            "log_odds_by_epoch": [record[str(e)][obj] for e in range(1, self.cfg.epochs + 1)]}
         return {"row": row.name, "model": row.model, "modality": row.modality, "options": list(row.options),
                 "key": key, "held_out": pair["held_out"], "train": pair["train"], "epoch": last["epoch"],
                 "windows": windows}
@@ -369,7 +390,8 @@ class Experiment:
         self.settings = {"data": str(self.data), "seq_len": self.cfg.seq_len, "epochs": self.cfg.epochs,
                          "lr": self.cfg.lr, "batch_size": self.cfg.batch_size, "seed": self.cfg.seed,
                          "backbone": bb, "backbone_weights": bb["weights"], "folds": folds,
-                         "rows": [_name(r) for r in self.rows]}
+                         "rows": [_name(r) for r in self.rows],
+                         "pair_predictions": PAIR_PREDICTIONS if pairs else None}
         self._check_settings(self.settings)
         self.log(f"leave-one-object-out over {len(objects)} objects, {len(self.trained)} trained rows, "
                  f"{len(self.paired)} bagged configurations over {len(pairs)} pairs, backbone: {bb['note']}")
@@ -394,6 +416,7 @@ class Experiment:
         self.timings["runs_cpu_s"] = sum(r.get("cpu_seconds") or 0.0 for r in results.values())
         by_row: dict[str, dict[str, dict]] = {}
         pair_runs: dict[str, dict[str, dict]] = {}
+        last_epoch: dict[str, list[dict]] = {}       # the bagged rows at the last epoch: for the ablation
         for (kind, row, key), r in results.items():
             (by_row if kind == "fold" else pair_runs).setdefault(row.name, {})[key] = r
         for row in self.rows:
@@ -401,9 +424,13 @@ class Experiment:
                 by_row[row.name] = {f["test"]: late_fusion(row, by_row[row.tactile.name][f["test"]],
                                                            by_row[row.visual.name][f["test"]]) for f in folds}
             if isinstance(row, BagRow):
-                by_row[row.name] = {o: bag_fold(row.name, pair_runs[row.config.name], o, objects) for o in objects}
+                runs = pair_runs[row.config.name]
+                by_row[row.name] = {o: bag_fold(row.name, runs, o, objects, choose_epoch(runs, o, objects))
+                                    for o in objects}
+                last_epoch[row.name] = [bag_fold(row.name, runs, o, objects, None) for o in sorted(objects)]
         if NESTED_BAG in self.rows:
             by_row[NESTED_BAG] = {r["test"]: r for r in nested_bag(self.bag_candidates, pair_runs, objects)}
+            last_epoch[NESTED_BAG] = nested_bag(self.bag_candidates, pair_runs, objects, choose_epochs=False)
             self.settings["bag_candidates"] = self.bag_candidates
         if SELECTED in self.rows:
             by_row[SELECTED] = {r["test"]: r for r in select_by_validation(self.candidates, by_row, folds)}
@@ -411,7 +438,7 @@ class Experiment:
         self.timings["total_s"] = time.perf_counter() - t_start
         ordered = [_name(r) for r in self.rows]
         report = summarize({name: [by_row[name][f["test"]] for f in folds] for name in ordered}, self.settings,
-                           self.timings)
+                           self.timings, last_epoch)
         write_report(self.out, report)
         return report
 
@@ -448,15 +475,15 @@ def _row_info(name: str) -> dict:
     return {"model": row.model, "modality": row.modality, "options": list(row.options)}
 
 
-def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> dict:
+def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict,
+              last_epoch: dict[str, list[dict]] | None = None) -> dict:
     """Per row: pooled metrics over all test windows, per-fold accuracies and their 95 % t interval; the
-    per-fold choices of the selected and late-fusion rows; the ablation."""
+    per-fold choices of the selected and late-fusion rows; the ablation. last_epoch: the bagged rows' folds
+    with every pair run at its last epoch instead of the chosen one (what choosing the epoch added)."""
     rows = []
     for name, mine in by_row.items():
-        y_true = [y for r in mine for y in r["windows"]["y_true"]]
-        y_pred = [y for r in mine for y in r["windows"]["y_pred"]]
         folds = {r["test"]: r["metrics"]["accuracy"] for r in mine}
-        row = {"row": name, **_row_info(name), "pooled": compute_metrics(y_true, y_pred),
+        row = {"row": name, **_row_info(name), "pooled": _pooled(mine),
                "fold_accuracy": folds, "fold_interval": t_interval(list(folds.values())),
                "val_accuracy": {r["test"]: r["val_acc"] for r in mine},
                "best_epochs": {r["test"]: r["best_epoch"] for r in mine},
@@ -466,6 +493,8 @@ def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> d
             row["chosen"] = {r["test"]: r["chosen"] for r in mine}
         if name.startswith("late:"):
             row["camera_gain"] = {r["test"]: r["gain"] for r in mine}
+        if last_epoch and name in last_epoch:
+            row["last_epoch_pooled"] = _pooled(last_epoch[name])
         rows.append(row)
     # the same test windows for every row: the first row's give the label balance of the whole data
     first = next(iter(by_row.values()), [])
@@ -478,19 +507,30 @@ def summarize(by_row: dict[str, list[dict]], settings: dict, timings: dict) -> d
             "interval": "Student t 95 % interval over the per-fold test accuracies (folds = held-out objects)"}
 
 
-BAGGING = "bag of the pair runs (last epoch) instead of one run (epoch chosen on one validation object)"
+def _pooled(folds: list[dict]) -> dict:
+    """Metrics over every test window of a row's folds."""
+    return compute_metrics([y for r in folds for y in r["windows"]["y_true"]],
+                           [y for r in folds for y in r["windows"]["y_pred"]])
+
+
+BAGGING = ("bag of the pair runs (epoch chosen on the other objects) instead of one run (epoch chosen on one "
+           "validation object)")
+EPOCH_CHOICE = "epoch chosen per fold on the other objects instead of every pair run's last epoch"
 NESTING = "configuration chosen on the other objects by the pair runs, bagged, instead of on one validation object"
 
 
 def ablation(rows: list[dict]) -> list[dict]:
     """For each trained row with options: the pooled accuracy its options add over the same model and modality
     with fewer options, against each largest such subset that was run (one option where that row exists). For
-    each bag:ROW beside ROW, what bagging added; for the nested bag beside the one-object rule, what the rule
-    added."""
+    each bag:ROW beside ROW, what bagging added; for each bagged row, what choosing its epoch added over the
+    last epoch; for the nested bag beside the one-object rule, what the rule added."""
     acc = {r["row"]: r["pooled"]["accuracy"] for r in rows}
     out = []
     for r in rows:
         name = r["row"]
+        if "last_epoch_pooled" in r:
+            out.append({"row": name, "option": "epoch", "change": EPOCH_CHOICE, "without": f"{name}, last epoch",
+                        "delta": acc[name] - r["last_epoch_pooled"]["accuracy"]})
         if name.startswith(BAG_PREFIX) and name[len(BAG_PREFIX):] in acc:
             without = name[len(BAG_PREFIX):]
             out.append({"row": name, "option": "bag", "change": BAGGING, "without": without,
@@ -559,7 +599,11 @@ def format_report(report: dict) -> str:
             lines += ["", f"Row \"{r['row']}\": the configuration chosen per fold on the other objects (each "
                           f"scored by the pair run that never saw it or the fold's object), among "
                           f"{', '.join(s.get('bag_candidates', []))}:", ""]
-            lines += [f"- {o}: {r['chosen'][o]}, inner accuracy {_pct(r['val_accuracy'][o])}" for o in objects]
+            lines += [f"- {o}: {r['chosen'][o]} after epoch {r['best_epochs'][o]}, inner accuracy "
+                      f"{_pct(r['val_accuracy'][o])}" for o in objects]
+        if r["row"].startswith(BAG_PREFIX):
+            lines += ["", f"Row \"{r['row']}\": epoch chosen per fold on the other objects: "
+                          + ", ".join(f"{o} {r['best_epochs'][o]}" for o in objects)]
         if "camera_gain" in r:
             lines += ["", f"Row \"{r['row']}\": camera weight g chosen per fold on validation (from "
                           f"{', '.join(str(g) for g in LATE_GAINS)}): "

@@ -2,19 +2,22 @@
 
 Why: with 8 objects, choosing a configuration (or an epoch) on the ONE validation object of a fold ranks the
 configurations little better than chance (docs/RESULTS.md). Instead, one run per configuration is trained for
-every pair {a, b} of objects on the other objects, for the fixed number of epochs, keeping the LAST epoch (an
-epoch choice would need an object to look at). Its log-odds on the windows of a and of b are kept. For the
-outer fold that tests object o, the runs of the pairs {o, a} never saw o, and each never saw its a either:
+every pair {a, b} of objects on the other objects, for the fixed number of epochs, and its log-odds on the
+windows of a and of b are kept after EVERY epoch. For the outer fold that tests object o, the runs of the pairs
+{o, a} never saw o, and each never saw its a either:
 
-- the inner score of a configuration is its accuracy over the windows of every other object a, each scored by
-  the run of pair {o, a}; the chosen configuration has the best inner score (ties: lower inner log-loss, then
-  the earlier candidate);
-- the prediction on o is the mean log-odds over the runs of the pairs {o, a}: a bag of n - 1 models, none of
-  which saw o.
+- the inner score of a configuration at epoch e is its accuracy over the windows of every other object a, each
+  scored by the run of pair {o, a} at epoch e;
+- a bag (`bag:ROW`) takes, per fold, the epoch with the best inner score (ties: lower inner log-loss, then the
+  later epoch); the nested bag takes the configuration and epoch with the best inner score (ties: lower inner
+  log-loss, then the earlier candidate, then the later epoch);
+- the prediction on o is the mean log-odds over the runs of the pairs {o, a} at the chosen epoch: a bag of
+  n - 1 models, none of which saw o.
 
-Fold o's choice reads only the windows of the other objects; o's own windows enter only its final prediction.
+Fold o's choices read only the windows of the other objects; o's own windows enter only its final prediction.
+`epoch=None` everywhere means the last epoch (the rule before the epoch was chosen; kept for the ablation).
 A pair run's result (OUT/pairs/<config>/<a>+<b>/result.json) holds `windows`: object -> {trial, start, y_true,
-log_odds} for its two held-out objects.
+log_odds (last epoch), log_odds_by_epoch (one list per epoch, from epoch 1)} for its two held-out objects.
 """
 from __future__ import annotations
 
@@ -50,17 +53,46 @@ def log_loss(y: np.ndarray, z: np.ndarray) -> float:
     return float(np.mean(np.logaddexp(0.0, -z) * y + np.logaddexp(0.0, z) * (1 - y)))
 
 
-def inner_score(runs: dict[str, dict], test: str, objects: list[str]) -> dict:
-    """One configuration's score for the outer fold testing `test`: every other object's windows, each scored
-    by the run of the pair {test, that object}. `runs`: pair key -> pair result. Reads nothing of `test`."""
+def log_odds_at(windows: dict, epoch: int | None) -> list[float]:
+    """One held-out object's log-odds from a pair run after `epoch` (None: the last epoch)."""
+    if epoch is None:
+        return windows["log_odds"]
+    by_epoch = windows.get("log_odds_by_epoch")
+    if by_epoch is None or not 1 <= epoch <= len(by_epoch):
+        raise ValueError(f"a pair run holds no log-odds after epoch {epoch}: rerun the experiment into a new --out")
+    return by_epoch[epoch - 1]
+
+
+def epochs_of(runs: dict[str, dict]) -> int:
+    """How many epochs every pair run of one configuration kept log-odds for (the same for all of them)."""
+    counts = {len(w.get("log_odds_by_epoch") or []) for r in runs.values() for w in r["windows"].values()}
+    if len(counts) != 1 or 0 in counts:
+        raise ValueError("the pair runs of a configuration hold different numbers of epochs (or none): rerun the "
+                         "experiment into a new --out")
+    return counts.pop()
+
+
+def inner_score(runs: dict[str, dict], test: str, objects: list[str], epoch: int | None = None) -> dict:
+    """One configuration's score after `epoch` (None: the last) for the outer fold testing `test`: every other
+    object's windows, each scored by the run of the pair {test, that object}. `runs`: pair key -> pair result.
+    Reads nothing of `test`."""
     y, z = [], []
     for a in objects:
         if a != test:
             w = runs[pair_key(test, a)]["windows"][a]
             y += w["y_true"]
-            z += w["log_odds"]
+            z += log_odds_at(w, epoch)
     y, z = np.asarray(y), np.asarray(z, dtype=float)
     return {"accuracy": float(np.mean((z > 0) == (y == 1))), "loss": log_loss(y, z), "n": int(len(y))}
+
+
+def choose_epoch(runs: dict[str, dict], test: str, objects: list[str]) -> int:
+    """The epoch with the best inner score for the fold testing `test` (ties: lower inner log-loss, then the
+    later epoch). Reads nothing of `test`."""
+    def key(e):
+        s = inner_score(runs, test, objects, e)
+        return s["accuracy"], -s["loss"], e
+    return max(range(1, epochs_of(runs) + 1), key=key)
 
 
 def _members(runs: dict[str, dict], test: str, objects: list[str]) -> list[dict]:
@@ -73,20 +105,21 @@ def _cost_share(members: list[dict]) -> dict:
     return {k: sum(m.get(k) or 0.0 for m in members) / 2 for k in ("seconds", "cpu_seconds")}
 
 
-def bag_fold(name: str, runs: dict[str, dict], test: str, objects: list[str]) -> dict:
-    """The fold result (the shape summarize reads) of the bag of the runs of the pairs {test, a}: mean log-odds
-    on test's windows; val_acc / val_loss are the configuration's inner score."""
+def bag_fold(name: str, runs: dict[str, dict], test: str, objects: list[str], epoch: int | None) -> dict:
+    """The fold result (the shape summarize reads) of the bag of the runs of the pairs {test, a} after `epoch`
+    (None: the last): mean log-odds on test's windows; val_acc / val_loss are the configuration's inner score
+    at that epoch, best_epoch the epoch (None for the last)."""
     members = _members(runs, test, objects)
     windows = [m["windows"][test] for m in members]
     for w in windows[1:]:
         if (w["trial"], w["start"], w["y_true"]) != (windows[0]["trial"], windows[0]["start"], windows[0]["y_true"]):
             raise ValueError(f"bag {name} fold {test}: its pair runs saw different windows of {test}")
-    z = np.mean([np.asarray(w["log_odds"], dtype=float) for w in windows], axis=0)
+    z = np.mean([np.asarray(log_odds_at(w, epoch), dtype=float) for w in windows], axis=0)
     y_true = windows[0]["y_true"]
     y_pred = (z > 0).astype(int).tolist()
-    inner = inner_score(runs, test, objects)
+    inner = inner_score(runs, test, objects, epoch)
     return {"row": name, "test": test, "val": None, "train": sorted(set(objects) - {test}),
-            "members": sorted(m["key"] for m in members), "best_epoch": None,
+            "members": sorted(m["key"] for m in members), "best_epoch": epoch,
             "val_acc": inner["accuracy"], "val_loss": inner["loss"], "metrics": compute_metrics(y_true, y_pred),
             "windows": {"trial": windows[0]["trial"], "start": windows[0]["start"], "y_true": y_true,
                         "y_pred": y_pred, "log_odds": [round(float(v), 5) for v in z],
@@ -94,19 +127,22 @@ def bag_fold(name: str, runs: dict[str, dict], test: str, objects: list[str]) ->
             **_cost_share(members)}
 
 
-def nested_bag(candidates: list[str], runs: dict[str, dict[str, dict]], objects: list[str]) -> list[dict]:
-    """Per outer fold: the candidate configuration with the best inner score (ties: lower inner log-loss, then
-    the earlier candidate), and that configuration's bag as the fold's prediction. `runs`: configuration ->
-    pair key -> pair result. A fold's time is its share of every candidate's pair runs."""
+def nested_bag(candidates: list[str], runs: dict[str, dict[str, dict]], objects: list[str],
+               choose_epochs: bool = True) -> list[dict]:
+    """Per outer fold: the candidate configuration and epoch with the best inner score (ties: lower inner
+    log-loss, then the earlier candidate, then the later epoch), and that bag as the fold's prediction.
+    choose_epochs=False: the last epoch of every candidate (the rule before the epoch was chosen). `runs`:
+    configuration -> pair key -> pair result. A fold's time is its share of every candidate's pair runs."""
     out = []
     for test in sorted(objects):
         best = None
         for i, name in enumerate(candidates):
-            s = inner_score(runs[name], test, objects)
-            key = (s["accuracy"], -s["loss"], -i)
-            if best is None or key > best[0]:
-                best = (key, name)
-        chosen = bag_fold(NESTED_BAG, runs[best[1]], test, objects)
+            for epoch in (range(1, epochs_of(runs[name]) + 1) if choose_epochs else (None,)):
+                s = inner_score(runs[name], test, objects, epoch)
+                key = (s["accuracy"], -s["loss"], -i, epoch or 0)
+                if best is None or key > best[0]:
+                    best = (key, name, epoch)
+        chosen = bag_fold(NESTED_BAG, runs[best[1]], test, objects, best[2])
         shares = [_cost_share(_members(runs[name], test, objects)) for name in candidates]
         out.append({**chosen, "chosen": best[1], **{k: sum(s[k] for s in shares) for k in shares[0]}})
     return out

@@ -133,22 +133,25 @@ def seed_all(seed: int) -> None:
     np.random.seed(seed % (2 ** 32))
 
 
-def train(cfg: TrainConfig, backbone=None, preprocess=None, preprocess_id=None) -> dict:
+def train(cfg: TrainConfig, backbone=None, preprocess=None, preprocess_id=None, after_epoch=None) -> dict:
     """Train one run (alone or as one torchrun rank). Returns the summary rank 0 writes to config.json.
 
-    backbone/preprocess: inject a frozen stand-in (tests); otherwise resolved from cfg.backbone(_weights)."""
+    backbone/preprocess: inject a frozen stand-in (tests); otherwise resolved from cfg.backbone(_weights).
+    after_epoch(epoch, model): called on rank 0 after each epoch's validation and before last.pt records the
+    epoch, so a caller that keeps something per epoch (rig experiment's pair runs) loses no epoch on a crash:
+    a resumed run repeats the epoch whose record may be missing."""
 
     if cfg.epochs < 1 or cfg.batch_size < 1 or not cfg.lr > 0:
         raise UserError("--epochs and --batch-size must be at least 1 and --lr above 0")
     ds = load_dataset(cfg.dataset)
     ctx = setup_distributed(cfg.device)
     try:
-        return _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model_spec)
+        return _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model_spec, after_epoch)
     finally:
         ctx.close()
 
 
-def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model_spec) -> dict:
+def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model_spec, after_epoch) -> dict:
     out = Path(cfg.out)
     uses_visual = cfg.modality in ("visual", "both")
     uses_tactile = cfg.modality in ("tactile", "both")
@@ -241,13 +244,13 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
         torch.set_num_threads(cfg.threads)
     try:
         return _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, start_epoch, best,
-                     curve, opt_state)
+                     curve, opt_state, after_epoch)
     finally:
         torch.set_num_threads(prev_threads)
 
 
 def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, start_epoch, best, curve,
-          opt_state) -> dict:
+          opt_state, after_epoch=None) -> dict:
 
     net = model
     if ctx.world > 1:
@@ -308,6 +311,8 @@ def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, s
                                 extra={"epoch": epoch, "val_acc": val_acc, "val_loss": val_loss,
                                        "backbone": backbone_info, "seq_len": ds.seq_len,
                                        "tactile": ds.manifest["tactile"]})
+            if after_epoch is not None:
+                after_epoch(epoch, model)
             _save_state(out / "last.pt", model, opt, epoch, best, curve)
             _write_curve(out / "curve.csv", curve)
             epochs.set_postfix(loss=f"{row['train_loss']:.4f}", val_acc=f"{val_acc:.3f}",
