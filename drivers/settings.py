@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from drivers.config_section import Section, setting
+from drivers.xarm_link import is_ipv4
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,11 @@ class ArmSettings(Section):
     command_timeout_s: float = setting(3.0, "reply timeout of single commands", "(0, 60]")
     max_speed_mm_s: float = setting(250.0, "no motion is ever commanded faster than this", "(0, 1000]")
     max_acc_mm_s2: float = setting(2000.0, "no motion is ever commanded with a larger acceleration", "(0, 50000]")
+
+    def check(self) -> None:
+        if not is_ipv4(self.ip):
+            self.fail(f"ip {self.ip!r} is not a dotted IPv4 address (or 'localhost'): the xArm SDK opens anything "
+                      f"else as a serial port; give an address such as 192.168.1.208")
 
 
 @dataclass(frozen=True)

@@ -60,6 +60,7 @@ from typing import Any, Sequence
 from drivers.clock import HOST_CLOCK
 from drivers.errors import ArmError
 from drivers.gripper_table import GripperTable
+from drivers.settings import ArmSettings, GripperSettings
 from drivers.types import ArmState, Clock, DeviceInfo
 from drivers.xarm_codes import (API_CODES, CONTROLLER_ERRORS, GRIPPER_ERRORS, ArmCollision, ArmConfigError,
                                 ArmControllerError, ArmEmergencyStop, ArmInterrupted, ArmJointLimit, ArmLimitError,
@@ -79,41 +80,30 @@ __all__ = ["API_CODES", "CONTROLLER_ERRORS", "GRIPPER_ERRORS", "ArmCollision", "
 class XArmDriver:
     """drivers.types.ArmGripper over xarm.wrapper.XArmAPI (or an object with the same methods, `api`)."""
 
-    def __init__(self, ip: str = "192.168.1.208", *, report_type: str = "rich", check_joint_limit: bool = True,
-                 forbid_uds: bool = True, baud_checkset: bool = False, connect_timeout_s: float = 5.0,
-                 command_timeout_s: float = 3.0, max_speed_mm_s: float = 250.0, max_acc_mm_s2: float = 2000.0,
-                 workspace_min: Sequence[float] = (150.0, -300.0, 60.0),
-                 workspace_max: Sequence[float] = (650.0, 300.0, 500.0),
-                 gripper_table: GripperTable | None = None, gripper_speed: int = 1500,
-                 gripper_timeout_s: float = 5.0, max_opening_mm: float = 77.0, motion_margin_s: float = 2.0,
-                 gripper_poll_s: float = 0.05, gripper_settle_s: float = 0.3,
-                 gripper_start_grace_s: float = 0.5, api: Any = None,
-                 clock: Clock | None = None):
-        ip = str(ip)
-        if not is_ipv4(ip):
-            raise ArmConfigError(f"[arm] ip {ip!r} is not a dotted IPv4 address (or 'localhost'): the xArm SDK "
-                                 f"opens anything else as a serial port; give an address such as 192.168.1.208")
-        if report_type not in ("rich", "real"):
-            raise ArmConfigError(f"[arm] report_type {report_type!r} must be 'rich' or 'real'")
+    def __init__(self, arm: ArmSettings | None = None, gripper: GripperSettings | None = None, *,
+                 workspace_min: Sequence[float], workspace_max: Sequence[float], motion_margin_s: float = 2.0,
+                 gripper_poll_s: float = 0.05, gripper_settle_s: float = 0.3, gripper_start_grace_s: float = 0.5,
+                 api: Any = None, clock: Clock | None = None):
+        """arm, gripper: the [arm] and [gripper] sections (None: their defaults), which checked their own keys
+        when they were made. The safety box comes as numbers, with no default: [safety] is a section of the
+        protocols' floor, and a driver that moves must never be made without one."""
+        arm = arm or ArmSettings()
+        gripper = gripper or GripperSettings()
         if len(workspace_min) != 3 or len(workspace_max) != 3 or \
                 any(a >= b for a, b in zip(workspace_min, workspace_max)):
             raise ArmConfigError("[safety] workspace_min must be below workspace_max on x, y and z")
-        if not (max_speed_mm_s > 0 and max_acc_mm_s2 > 0):
-            raise ArmConfigError("[arm] max_speed_mm_s and max_acc_mm_s2 must be > 0")
-        if not (connect_timeout_s > 0 and command_timeout_s > 0):
-            raise ArmConfigError("[arm] connect_timeout_s and command_timeout_s must be > 0")
         self.clock: Clock = clock or HOST_CLOCK
-        self._link = XArmLink(ip, report_type=report_type, check_joint_limit=check_joint_limit,
-                              forbid_uds=forbid_uds, baud_checkset=baud_checkset,
-                              connect_timeout_s=connect_timeout_s, command_timeout_s=command_timeout_s, api=api)
-        self._motion = ArmMotion(self._link, self.clock, max_speed_mm_s=max_speed_mm_s,
-                                 max_acc_mm_s2=max_acc_mm_s2, workspace_min=workspace_min,
+        self._link = XArmLink(arm.ip, report_type=arm.report_type, check_joint_limit=arm.check_joint_limit,
+                              forbid_uds=arm.forbid_uds, baud_checkset=arm.baud_checkset,
+                              connect_timeout_s=arm.connect_timeout_s, command_timeout_s=arm.command_timeout_s,
+                              api=api)
+        self._motion = ArmMotion(self._link, self.clock, max_speed_mm_s=arm.max_speed_mm_s,
+                                 max_acc_mm_s2=arm.max_acc_mm_s2, workspace_min=workspace_min,
                                  workspace_max=workspace_max, motion_margin_s=motion_margin_s)
-        self._gripper = XArmGripper(self._link, self.clock,
-                                    table=gripper_table or GripperTable([0, 850], [0.0, 86.0]),
-                                    speed=gripper_speed, timeout_s=gripper_timeout_s, max_opening_mm=max_opening_mm,
-                                    poll_s=gripper_poll_s, settle_s=gripper_settle_s,
-                                    start_grace_s=gripper_start_grace_s)
+        self._gripper = XArmGripper(self._link, self.clock, table=GripperTable(gripper.table_pos, gripper.table_mm),
+                                    speed=gripper.speed, timeout_s=gripper.timeout_s,
+                                    max_opening_mm=gripper.max_opening_mm, poll_s=gripper_poll_s,
+                                    settle_s=gripper_settle_s, start_grace_s=gripper_start_grace_s)
 
     # -------------------------------------------------------------------------------- configuration
     @property
@@ -302,10 +292,10 @@ class XArmDriver:
                           sdk=f"xarm-python-sdk {sdk_version()}", extra=extra)
 
 
-def open_xarm(ip: str = "192.168.1.208", *, clock: Clock | None = None, api: Any = None,
-              **options: Any) -> XArmDriver:
-    """Build an XArmDriver and connect it (NoDevice within connect_timeout_s if nothing answers). Motion
-    needs enable() afterwards (kept separate so that `rig devices` can look without switching motors on)."""
-    driver = XArmDriver(ip, clock=clock, api=api, **options)
+def open_xarm(arm: ArmSettings | None = None, gripper: GripperSettings | None = None, *,
+              clock: Clock | None = None, api: Any = None, **options: Any) -> XArmDriver:
+    """Build an XArmDriver (its arguments) and connect it (NoDevice within connect_timeout_s if nothing answers).
+    Motion needs enable() afterwards (kept separate so that `rig devices` can look without switching motors on)."""
+    driver = XArmDriver(arm, gripper, clock=clock, api=api, **options)
     driver.connect()
     return driver

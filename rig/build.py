@@ -14,18 +14,13 @@ from __future__ import annotations
 
 import math
 from contextlib import ExitStack
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from drivers.clock import HOST_CLOCK
-from drivers.gripper_table import GripperTable
 from drivers.types import RigDevices
 from drivers.xela_layout import XelaLayout
 from rig.config import RigConfig
 from rig.errors import UserError
-
-
-def gripper_table(cfg: RigConfig) -> GripperTable:
-    return GripperTable(cfg.gripper.table_pos, cfg.gripper.table_mm)
 
 
 def xela_layout(cfg: RigConfig) -> XelaLayout:
@@ -75,15 +70,12 @@ class BuiltRig:
         self.close()
 
 
-def _arm_kwargs(cfg: RigConfig) -> dict:
-    a, g, s = cfg.arm, cfg.gripper, cfg.safety
-    return dict(ip=a.ip, report_type=a.report_type, check_joint_limit=a.check_joint_limit,
-                forbid_uds=a.forbid_uds, baud_checkset=a.baud_checkset,
-                connect_timeout_s=a.connect_timeout_s, command_timeout_s=a.command_timeout_s,
-                max_speed_mm_s=a.max_speed_mm_s, max_acc_mm_s2=a.max_acc_mm_s2,
-                workspace_min=tuple(s.workspace_min), workspace_max=tuple(s.workspace_max),
-                gripper_table=gripper_table(cfg), gripper_speed=g.speed, gripper_timeout_s=g.timeout_s,
-                max_opening_mm=g.max_opening_mm)
+def arm_kwargs(cfg: RigConfig, ip: str | None = None) -> dict:
+    """XArmDriver's (and open_xarm's) arguments from the config: its [arm] and [gripper] sections and the
+    [safety] box; `ip` replaces [arm] ip (the simulated rig's loopback controller)."""
+    arm = cfg.arm if ip is None else replace(cfg.arm, ip=ip)
+    return dict(arm=arm, gripper=cfg.gripper, workspace_min=tuple(cfg.safety.workspace_min),
+                workspace_max=tuple(cfg.safety.workspace_max))
 
 
 def _camera_kwargs(cfg: RigConfig) -> dict:
@@ -112,7 +104,7 @@ def _build_hardware(cfg: RigConfig, start_streams: bool) -> BuiltRig:
     try:
         camera = RealSenseCamera(clock=HOST_CLOCK, **_camera_kwargs(cfg))
         tactile = open_tactile(cfg.tactile.as_dict(), HOST_CLOCK)      # CAN, a replayed capture or XELA's server
-        arm = open_xarm(clock=HOST_CLOCK, **_arm_kwargs(cfg))
+        arm = open_xarm(clock=HOST_CLOCK, **arm_kwargs(cfg))
         stack.callback(arm.close)
         if start_streams:
             camera.start()
@@ -211,13 +203,13 @@ def _sim_arm(cfg: RigConfig, sim, stack: ExitStack):
 
     mode = cfg.sim.arm
     if mode == "inprocess":
-        return XArmDriver(api=sim.arm_api, clock=sim.clock, **{**_arm_kwargs(cfg), "ip": "127.0.0.1"})
+        return XArmDriver(api=sim.arm_api, clock=sim.clock, **arm_kwargs(cfg, ip="127.0.0.1"))
     if mode != "protocol":
         raise UserError(f'[sim] arm = "{mode}": give "inprocess" or "protocol"')
     from mock.xarm_controller import start_controller
     controller = start_controller(sim.world, sim.clock)
     stack.callback(controller.stop)
-    return XArmDriver(clock=sim.clock, **{**_arm_kwargs(cfg), "ip": controller.host})
+    return XArmDriver(clock=sim.clock, **arm_kwargs(cfg, ip=controller.host))
 
 
 def with_sim_mount_calibration(cfg: RigConfig) -> RigConfig:

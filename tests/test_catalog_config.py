@@ -56,6 +56,7 @@ def test_config_defaults_and_overrides(tmp_path):
     ("[protocol]\nlift_mm = 'high'\n", "expected a number"),
     ("[tactile]\nid_scheme = 'XR9999'\n", "id_scheme"),
     ("[camera]\ncrop = [0, 0, 2000, 720]\n", "crop"),
+    ("[arm]\nip = 'xarm.local'\n", r"rig.toml: \[arm\] ip 'xarm.local' is not a dotted IPv4 address"),
     ("[protocol\n", "not valid TOML"),
 ])
 def test_bad_config_is_one_clear_error(tmp_path, body, message):

@@ -20,10 +20,13 @@ from drivers.gripper_table import GripperRangeError, GripperTable
 from drivers.types import ArmGripper
 from drivers.xarm import (ArmCollision, ArmConfigError, ArmInterrupted, ArmLimitError, ArmNotConnected,
                           GripperCommError, GripperError, XArmDriver, trapezoid_duration)
+from drivers.config_section import ConfigError
+from drivers.settings import ArmSettings, GripperSettings
 from mock.catalog import load_catalog
 from mock.sim_xarm import SimXArmAPI
 from mock.simclock import SimClock
 from mock.world import World
+from tests.conftest_arm import make_arm
 
 ROOT = Path(__file__).resolve().parents[1]
 CATALOG = load_catalog()
@@ -37,7 +40,7 @@ class Rig:
         self.clock.start()
         self.world.place_object()
         self.api = SimXArmAPI(self.world, self.clock, do_not_open=True)
-        self.arm = XArmDriver("127.0.0.1", api=self.api, clock=self.clock, **driver_opts)
+        self.arm = make_arm("127.0.0.1", api=self.api, clock=self.clock, **driver_opts)
 
     def close(self):
         self.arm.close()
@@ -107,8 +110,16 @@ def test_connect_enable_describe_and_no_sdk_noise_on_stdout(capsys):
 
 
 def test_non_ipv4_address_is_refused_with_a_clear_message():
-    with pytest.raises(ArmConfigError, match="not a dotted IPv4 address"):
-        XArmDriver("xarm.local")
+    with pytest.raises(ConfigError, match=r"\[arm\] ip 'xarm.local' is not a dotted IPv4 address"):
+        ArmSettings(ip="xarm.local")
+    assert ArmSettings(ip="localhost").ip == "localhost"
+
+
+def test_a_driver_without_a_sane_safety_box_is_refused():
+    with pytest.raises(TypeError, match="workspace_min"):
+        XArmDriver(ArmSettings(ip="127.0.0.1"))                 # no default box: one must be given
+    with pytest.raises(ArmConfigError, match="workspace_min must be below workspace_max"):
+        make_arm(workspace_min=(0, 0, 500), workspace_max=(600, 300, 100))
 
 
 def test_unreachable_simulated_arm_fails_fast_with_no_device():
@@ -132,8 +143,8 @@ def test_connect_that_hangs_is_bounded_by_connect_timeout():
 
     r = Rig()
     try:
-        r.arm = XArmDriver("127.0.0.1", api=HangingAPI(r.world, r.clock, do_not_open=True), clock=r.clock,
-                           connect_timeout_s=0.5)
+        r.arm = make_arm("127.0.0.1", api=HangingAPI(r.world, r.clock, do_not_open=True), clock=r.clock,
+                         connect_timeout_s=0.5)
         t0 = time.monotonic()
         with pytest.raises(NoDevice, match="no answer"):
             r.arm.connect()
@@ -148,11 +159,11 @@ def test_real_sdk_against_nothing_fails_fast_quietly_and_restores_socket_timeout
     script = r"""
 import json, socket, sys, time
 from drivers.errors import NoDevice
-from drivers.xarm import open_xarm
+from tests.conftest_arm import connect_arm
 socket.setdefaulttimeout(7.5)
 t0 = time.monotonic()
 try:
-    open_xarm("127.0.0.203", forbid_uds=True, connect_timeout_s=3.0)
+    connect_arm("127.0.0.203", forbid_uds=True, connect_timeout_s=3.0)
     result = "connected"
 except NoDevice as exc:
     result = str(exc)
@@ -318,7 +329,7 @@ def test_gripper_without_object_reaches_the_commanded_opening(rig):
 
 
 def test_gripper_goes_through_the_calibration_table():
-    r = Rig(gripper_table=GripperTable([0, 425, 850], [0.0, 40.0, 86.0]))
+    r = Rig(gripper=GripperSettings(table_pos=[0, 425, 850], table_mm=[0.0, 40.0, 86.0]))
     try:
         r.arm.connect()
         r.arm.enable()

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from drivers.errors import ArmCommTimeout, ArmStopUnconfirmed, ArmTimeout, DeviceError, NoDevice
-from drivers.xarm import ArmCollision, ArmJointLimit, GripperCommError, GripperError, XArmDriver, load_sdk
+from drivers.xarm import ArmCollision, ArmJointLimit, GripperCommError, GripperError, load_sdk
 from mock.catalog import load_catalog
 from mock.simclock import SimClock
 from mock.world import World
@@ -21,6 +21,7 @@ from mock.xarm_controller import COMMAND_PORT, XArmController
 from protocols.trial_files import list_trials
 from rig.cli import main
 from rig.log_setup import configure
+from tests.conftest_arm import make_arm
 
 CATALOG = load_catalog()
 T = 0.3                       # command_timeout_s of these tests
@@ -41,8 +42,8 @@ class Bench:
         self.ctl = XArmController(self.world, self.clock, self.host)
         if start_controller:
             self.ctl.start()
-        self.arm = XArmDriver(self.host, command_timeout_s=T, connect_timeout_s=1.0, motion_margin_s=0.5,
-                              clock=self.clock)
+        self.arm = make_arm(self.host, command_timeout_s=T, connect_timeout_s=1.0, motion_margin_s=0.5,
+                            clock=self.clock)
 
     def arm_stopped(self) -> bool:
         """The controller's own view: not moving, and in state 4 (stopped) or with an error (after one more
@@ -314,7 +315,7 @@ def test_a_service_that_is_not_an_xarm_controller_is_named_so():
     threading.Thread(target=answer_like_a_web_server, daemon=True).start()
     try:
         with pytest.raises(NoDevice, match="not as an xArm controller"):
-            XArmDriver(host, connect_timeout_s=1.0).connect()
+            make_arm(host, connect_timeout_s=1.0).connect()
     finally:
         srv.close()
 

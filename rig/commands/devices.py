@@ -128,11 +128,11 @@ def _run_hardware(cfg, args) -> int:
     from drivers.realsense import list_cameras
     from drivers.xarm import open_xarm
     from drivers.tactile_source import open_tactile
-    from rig.build import _arm_kwargs
+    from rig.build import arm_kwargs
 
     problems = 0
     try:
-        arm = open_xarm(clock=HOST_CLOCK, **_arm_kwargs(cfg))
+        arm = open_xarm(clock=HOST_CLOCK, **arm_kwargs(cfg))
         print(_line(arm.describe()))
         arm.close()
     except DeviceError as exc:
