@@ -7,7 +7,7 @@ import math
 import pytest
 
 from rig.learning.datasets import build_dataset
-from rig.learning.decision_timing import decision_timing, first_decision
+from rig.learning.decision_timing import decision_timing, first_decision, format_timing
 from tests.conftest_learning import make_trial
 
 
@@ -48,6 +48,10 @@ def test_timing_reports_delay_from_sim_onset_and_false_decisions(tmp_path):
     assert t["stable_trials"] == 1 and t["false_slip_trials"] == 1
     assert t["false_slip_window_rate"] == pytest.approx(1 / 21)
     assert t["earliest_window_lift_frame"] == 0
+    # the reference: deciding at lift frames 0, 1, 2 in every slipping trial (onset at lift frame 2)
+    assert t["median_delay_if_decided_at_lift_frame"] == pytest.approx({0: -2.0, 1: -1.0, 2: 0.0}, abs=1e-3)
+    assert "a decision at lift frame 0/1/2 in every slipping trial would be -2.00/-1.00/0.00 frames" in \
+        format_timing(t)
 
 
 def _rows_and_windows(tmp_path):

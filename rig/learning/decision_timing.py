@@ -12,6 +12,12 @@ seq_len - 1 frames into the lift, so no decision can come earlier than that.
 Delay: in camera frames from the simulator's slip onset (the `sim` truth written beside simulated trials, used
 here only to measure, never to label) to the capture of the deciding frame; trials without that truth (real
 data) report the decision's frame counted from the first valid frame instead.
+
+Reference delays: beside the measured median, the median delay a detector WOULD have if it decided at lift
+frame k (k = 0, 1, 2) in every slipping trial. On the simulated rig a grasp that slips starts to slip when the
+lift starts (the fingers accelerate, the object stays), so the lift frame of a decision says how much slip it
+could have seen; these medians are the floor a delay figure must be read against, the way a backbone time is
+read against the machine's arithmetic floor (docs/BENCHMARKS.md, issue 17).
 """
 from __future__ import annotations
 
@@ -22,6 +28,7 @@ from pathlib import Path
 from protocols.trial_files import SLIP, STABLE, read_trial
 
 FPS = 30.0
+REFERENCE_LIFT_FRAMES = (0, 1, 2)     # the lift frames of the reference delays (module docstring)
 
 
 def first_decision(ends: list[int], p_slip: list[float], first_valid: int, threshold: float,
@@ -70,6 +77,7 @@ def decision_timing(data_dir, trial_rows: list[dict], window_trials: list[str], 
     for rel, start, p in zip(window_trials, window_starts, p_slip):
         by_trial[rel].append((int(start) + seq_len - 1, float(p)))
     per_trial, delays, lift_frames = [], [], []
+    reference = {k: [] for k in REFERENCE_LIFT_FRAMES}
     stable_windows = stable_false_windows = 0
     for row in trial_rows:
         wins = sorted(by_trial.get(row["path"], []))
@@ -86,7 +94,13 @@ def decision_timing(data_dir, trial_rows: list[dict], window_trials: list[str], 
             in_lift = [p for e, p in wins if e >= first_valid]
             stable_windows += len(in_lift)
             stable_false_windows += sum(p >= threshold for p in in_lift)
-        elif frame is not None:
+        else:
+            for k in REFERENCE_LIFT_FRAMES:
+                if first_valid + k < len(trial(row["path"]).frames):
+                    d = onset_frame_delay(trial(row["path"]), first_valid + k)
+                    if d is not None:
+                        reference[k].append(d)
+        if row["label"] != STABLE and frame is not None:
             entry["delay_from_onset_frames"] = onset_frame_delay(trial(row["path"]), frame)
             lift_frames.append(frame - first_valid)
             if entry["delay_from_onset_frames"] is not None:
@@ -99,6 +113,7 @@ def decision_timing(data_dir, trial_rows: list[dict], window_trials: list[str], 
         "slip_trials": len(slipping), "missed_slips": sum(e["decision_frame"] is None for e in slipping),
         "median_delay_from_onset_frames": _median(delays), "delays_from_onset_frames": delays,
         "median_decision_lift_frame": _median(lift_frames),
+        "median_delay_if_decided_at_lift_frame": {k: _median(v) for k, v in reference.items()},
         "stable_trials": len(stable), "false_slip_trials": sum(e["decision_frame"] is not None for e in stable),
         "false_slip_window_rate": (stable_false_windows / stable_windows) if stable_windows else None,
         "earliest_window_lift_frame": min((e["first_window_end"] for e in per_trial), default=None),
@@ -201,4 +216,13 @@ def format_timing(t: dict) -> str:
             f"{fmt(t['median_delay_from_onset_frames'])} frames after the simulator's slip onset (lift frame "
             f"{fmt(t['median_decision_lift_frame'])}); false decisions on {t['false_slip_trials']}/"
             f"{t['stable_trials']} stable trials ({fmt(None if rate is None else 100 * rate, '.2f')} % of their "
-            f"lift windows); earliest window ends at lift frame {t['earliest_window_lift_frame']}")
+            f"lift windows); earliest window ends at lift frame {t['earliest_window_lift_frame']}"
+            + _reference_text(t.get("median_delay_if_decided_at_lift_frame") or {}, fmt))
+
+
+def _reference_text(reference: dict, fmt) -> str:
+    known = {int(k): v for k, v in reference.items() if v is not None}
+    if not known:
+        return ""
+    return ("; a decision at lift frame " + "/".join(str(k) for k in known) + " in every slipping trial would be "
+            + "/".join(fmt(v, ".2f") for v in known.values()) + " frames after the onset")
