@@ -51,6 +51,9 @@ def register(sub) -> None:
     p.add_argument("--visual-dropout", type=float, default=0.0, metavar="P",
                    help="modality dropout: the camera features of this fraction of training windows are zeroed, "
                         "so the model learns to decide from the pads alone (default 0)")
+    p.add_argument("--augment", action="store_true",
+                   help="draw training windows from augmented views too (mirrored, cropped, colour-jittered "
+                        "camera and GelSight frames, each through the backbone once: rig.learning.augment_views)")
     p.add_argument("--weight-decay", type=float, default=0.0)
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last epoch")
     add_device_arg(p, what="training and the feature cache compute")
@@ -71,7 +74,7 @@ def _train(args: argparse.Namespace) -> int:
                       backbone=args.backbone, backbone_weights=args.backbone_weights,
                       image_size=args.image_size, batch_size=args.batch_size, seed=args.seed, kernels=args.kernels,
                       fusion_kernels=args.fusion_kernels, relative=args.relative, fusion=args.fusion,
-                      visual_dropout=args.visual_dropout,
+                      visual_dropout=args.visual_dropout, augment=args.augment,
                       weight_decay=args.weight_decay, resume=args.resume,
                       device=args.device, progress=not args.no_progress,
                       **{k: v for k, v in given.items() if v is not None})

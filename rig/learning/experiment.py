@@ -53,6 +53,7 @@ import torch
 
 from protocols.trial_files import TrialFormatError, atomic_write_json, list_trials
 from rig.errors import UserError
+from rig.learning.augment_views import VIEWS, view_source
 from rig.learning.backbone_setup import load_backbone, resolve_backbone
 from rig.learning.datasets import build_dataset
 from rig.learning.evaluate import compute_metrics
@@ -267,7 +268,7 @@ class Experiment:
                            epochs=self.cfg.epochs, lr=self.cfg.lr, batch_size=self.cfg.batch_size,
                            seed=self.cfg.seed, resume=resume, device="cpu", progress=False,
                            kernels=row.kernels, relative=row.relative, tactile_source=row.tactile_source,
-                           class_weights=row.class_weights, plot=False)
+                           class_weights=row.class_weights, augment=row.augment, plot=False)
         return train(tcfg, backbone=self.backbone, preprocess=self.preprocess, preprocess_id=self.preprocess_id,
                      after_epoch=after_epoch)
 
@@ -402,6 +403,9 @@ class Experiment:
         used = self.trained + [c for c in self.paired if c not in self.trained]
         sources = ["color"] if any(r.modality != "tactile" for r in used) else []
         sources += sorted({r.tactile_source for r in used if r.tactile_source})
+        augmented = {"color" for r in used if r.augment and r.modality != "tactile"}
+        augmented |= {r.tactile_source for r in used if r.augment and r.tactile_source}
+        sources += [view_source(base, view) for base in sorted(augmented) for view in VIEWS]
         self.caches = self._caches(next(iter(self.datasets.values())), sources)
         jobs = ([("fold", row, f["test"]) for row in self.trained for f in folds]
                 + [("pair", row, p["key"]) for row in self.paired for p in pairs])

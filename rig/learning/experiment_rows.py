@@ -12,6 +12,8 @@ cnn-mstcn/both                 the paper's network: branch kernels 5,5, absolute
   +flow                        GelSight marker flow since the grasp's first frame (rig.learning.gelsight_flow), pooled on
                                a grid, instead of backbone features of the GelSight frames
   +cw                          class-weighted cross-entropy (inverse class frequency of the train windows)
+  +aug                         training windows drawn from augmented views too (mirrored, cropped, colour-jittered
+                               frames through the frozen backbone: rig.learning.augment_views)
 ```
 
 Two kinds of rows train nothing; they combine the trained rows' per-fold results, and every choice they make is
@@ -23,9 +25,9 @@ made on the fold's VALIDATION object only (the held-out object never influences 
 - SELECTED (`selected by validation`): per fold, the candidate row (every both-modality row) with the highest
   validation accuracy (ties: lower validation loss, then the earlier row); its test windows are the fold's.
 - `bag:TRAINED_ROW`: per fold, the bag of that configuration's pair runs that never saw the fold's object (their
-  mean log-odds; rig.learning.pair_bags): no choice at all.
-- NESTED_BAG (`nested bag`): per fold, the bag of the `bag:` configuration with the best inner score over the
-  other objects (rig.learning.pair_bags). This is the experiment's default configuration and the first row of
+  mean log-odds after the epoch with the best inner score over the other objects; rig.learning.pair_bags).
+- NESTED_BAG (`nested bag`): per fold, the bag of the `bag:` configuration and epoch with the best inner score
+  over the other objects (rig.learning.pair_bags). This is the experiment's default configuration and the first row of
   its table; SELECTED is the older one-validation-object rule beside it.
 """
 from __future__ import annotations
@@ -44,7 +46,7 @@ SELECTED = "selected by validation"
 LATE_PREFIX = "late:"
 LATE_GAINS = (0.0, 0.25, 0.5, 1.0)
 OPTIONS = {"k35": "kernels 3,5", "rel": "window-relative inputs", "change": "GelSight change images",
-           "flow": "GelSight marker flow", "cw": "class weights"}
+           "flow": "GelSight marker flow", "cw": "class weights", "aug": "augmented views"}
 PAPER_KERNELS = (5, 5)
 
 
@@ -77,6 +79,10 @@ class TrainedRow:
     @property
     def class_weights(self) -> bool:
         return "cw" in self.options
+
+    @property
+    def augment(self) -> bool:
+        return "aug" in self.options
 
     @property
     def folder(self) -> str:
@@ -136,6 +142,8 @@ def parse_row(name: str):
         raise UserError(f"row {name!r}: +change and +flow are about GelSight frames; a visual-only row has none")
     if "change" in opts and "flow" in opts:
         raise UserError(f"row {name!r}: +change and +flow are two inputs for the GelSight branch; choose one")
+    if "aug" in opts and ("change" in opts or "flow" in opts):
+        raise UserError(f"row {name!r}: +aug has views of the raw GelSight frames only, not of +change or +flow")
     canonical = base + "".join(f"+{o}" for o in OPTIONS if o in opts)
     return TrainedRow(canonical, model, modality, tuple(o for o in OPTIONS if o in opts))
 

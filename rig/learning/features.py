@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from protocols.trial_files import read_trial
 from rig.errors import UserError
+from rig.learning.augment_views import VIEWS, view_loader, view_source
 from rig.learning.datasets import trial_frames
 from rig.learning.gelsight_change import tactile_change
 from rig.learning.gelsight_flow import FLOW_PREPROCESS_ID, FLOW_SOURCE, FlowExtractor, flow_features, flow_preprocess
@@ -43,6 +44,16 @@ CACHE_DIR = "cache"
 # cache key. A value is a Trial method name or a function (trial, frame) -> RGB image.
 IMAGE_SOURCES = {"color": "image", "tactile_color": "tactile_image", "tactile_change": tactile_change,
                  "tactile_flow": flow_features}    # marker flow: vectors for rig.learning.gelsight_flow's FlowExtractor
+# The augmented views of the raw images (rig.learning.augment_views): "color@hflip", "tactile_color@crop", ...
+AUGMENTABLE = ("color", "tactile_color")
+
+
+def _trial_image(method: str):
+    return lambda trial, frame: getattr(trial, method)(frame)
+
+
+IMAGE_SOURCES.update({view_source(base, view): view_loader(_trial_image(IMAGE_SOURCES[base]), view)
+                      for base in AUGMENTABLE for view in VIEWS})
 
 
 def _safe(text: str) -> str:

@@ -45,7 +45,8 @@ from rig.learning.backbone_setup import image_size_arg, load_backbone, prepare_f
 from rig.learning.compute_device import DEFAULT_DEVICE
 from rig.learning.datasets import Dataset, load_dataset, tactile_handler
 from rig.learning.distributed import setup_distributed
-from rig.learning.features import default_preprocess
+from rig.learning.augment_views import VIEWS, view_source
+from rig.learning.features import AUGMENTABLE, default_preprocess
 from rig.learning.gelsight_flow import FEATURE_DIM as FLOW_DIM
 from rig.learning.gelsight_flow import FLOW_PREPROCESS_ID, FLOW_SOURCE, FlowExtractor, flow_preprocess
 from rig.learning.plots import plot_curve
@@ -84,6 +85,7 @@ class TrainConfig:
                                          # raw frames, "tactile_color"; "tactile_change": minus the first frame;
                                          # "tactile_flow": marker flow, rig.learning.gelsight_flow)
     class_weights: bool = False          # cross-entropy weighted by the inverse class frequency of train
+    augment: bool = False                # train windows drawn from augmented views too (rig.learning.augment_views)
     plot: bool = True                    # RUN/curve.png (matplotlib: ~1-5 s a run, more than a small run's
                                          # training; rig experiment's many runs keep curve.csv only)
     weight_decay: float = 0.0
@@ -233,9 +235,10 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
         tactile_cache = prepare_features(ds, backbone, ctx, progress=cfg.progress, batch_size=cfg.feature_batch,
                                          preprocess=preprocess, preprocess_id=preprocess_id,
                                          splits=("train", "val"), source=tactile_source)
+    views = _augmented_views(cfg, ds, ctx, backbone, preprocess, preprocess_id, cache, tactile_source)
     if backbone is not None:
         backbone.cpu()
-    train_bank = WindowBank(ds, "train", cache, uses_tactile, tactile_cache)
+    train_bank = WindowBank(ds, "train", cache, uses_tactile, tactile_cache, views=views)
     val_bank = WindowBank(ds, "val", cache, uses_tactile, tactile_cache)
 
     model.to(ctx.device)
@@ -279,7 +282,7 @@ def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, s
         steps = tqdm(range(0, len(order), cfg.batch_size), desc=f"epoch {epoch}", unit="batch", leave=False,
                      file=sys.stderr, disable=not show, dynamic_ncols=True)
         for i in steps:
-            v, t, y = train_bank.batch(order[i:i + cfg.batch_size], ctx.device)
+            v, t, y = train_bank.batch(order[i:i + cfg.batch_size], ctx.device, augment=cfg.augment)
             if cfg.visual_dropout > 0 and v is not None:
                 v = drop_windows(v, cfg.visual_dropout)
             heads = net(v, t, heads=True)
@@ -327,6 +330,27 @@ def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, s
         print(f"best validation accuracy {best['val_acc']:.4f} at epoch {best['epoch']}; "
               f"checkpoint {out / 'checkpoint.pt'}", file=sys.stderr)
     return summary
+
+
+def _augmented_views(cfg, ds, ctx, backbone, preprocess, preprocess_id, cache, tactile_source) -> tuple:
+    """With --augment: per view of rig.learning.augment_views, the (camera, optical tactile) caches of the
+    train split's frames transformed (None for a modality the run does not read through the backbone)."""
+    if not cfg.augment:
+        return ()
+    if cache is None and tactile_source is None:
+        raise UserError("--augment draws windows from augmented camera or GelSight images; this run reads "
+                        "neither through the backbone (XELA-only): train it without --augment")
+    if tactile_source is not None and tactile_source not in AUGMENTABLE:
+        raise UserError(f"--augment has views of the raw GelSight frames only, not of {tactile_source}: drop one")
+    views = []
+    for view in VIEWS:
+        pair = []
+        for base, used in (("color", cache is not None), (tactile_source, tactile_source is not None)):
+            pair.append(prepare_features(ds, backbone, ctx, progress=cfg.progress, batch_size=cfg.feature_batch,
+                                         preprocess=preprocess, preprocess_id=preprocess_id, splits=("train",),
+                                         source=view_source(base, view)) if used else None)
+        views.append(tuple(pair))
+    return tuple(views)
 
 
 def drop_windows(x: torch.Tensor, p: float) -> torch.Tensor:

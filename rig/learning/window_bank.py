@@ -21,9 +21,14 @@ class WindowBank:
 
     Tactile input is the encoded XELA readings (array kind) or, for optical tactile frames, their cached
     backbone features from `tactile_cache` (when None: a cache of the same backbone as `cache`, built for this
-    split where frames are missing)."""
+    split where frames are missing).
 
-    def __init__(self, ds: Dataset, split: str, cache=None, tactile: bool = True, tactile_cache=None):
+    views: augmented views (rig.learning.augment_views), each a (camera cache, optical tactile cache) pair of
+    the same frames transformed (None: that modality has no such view). `batch(ids, augment=True)` draws each
+    window whole from the original or one of the views, the same one for both modalities."""
+
+    def __init__(self, ds: Dataset, split: str, cache=None, tactile: bool = True, tactile_cache=None,
+                 views: tuple = ()):
         trials = ds.trials(split)
         if not trials:
             raise UserError(f"the {split} split of {ds.root} is empty")
@@ -45,6 +50,9 @@ class WindowBank:
                 tac.append(handler.load(read_trial(ds.data_dir / t["path"]), ds.sensors)[first:last + 1])
         self.visual = torch.from_numpy(np.concatenate(vis)) if vis else None
         self.tactile = torch.from_numpy(np.concatenate(tac)) if tac else None
+        self._visual_views = _with_views(self.visual, [v for v, _ in views], trials)
+        self._tactile_views = _with_views(self.tactile, [t for _, t in views], trials)
+        self.n_views = 1 + len(views)
         self.seq_len = ds.seq_len
         self._offsets = offsets
         self._set_windows(ds.windows(split))
@@ -73,11 +81,39 @@ class WindowBank:
     def __len__(self) -> int:
         return len(self.labels)
 
-    def batch(self, ids: torch.Tensor, device: torch.device):
+    def batch(self, ids: torch.Tensor, device: torch.device, augment: bool = False):
+        """(visual, tactile, labels) of the windows `ids`; augment: each window from a view drawn at random
+        (torch's RNG, which the training loop seeds per epoch), else from the original frames."""
         rows = self.index[ids]
-        v = None if self.visual is None else self.visual[rows].to(device, non_blocking=True)
-        t = None if self.tactile is None else self.tactile[rows].to(device, non_blocking=True)
-        return v, t, self.labels[ids].to(device)
+        which = torch.randint(self.n_views, (len(ids), 1)) if augment and self.n_views > 1 else None
+        v = _gather(self.visual, self._visual_views, rows, which)
+        t = _gather(self.tactile, self._tactile_views, rows, which)
+        return (None if v is None else v.to(device, non_blocking=True),
+                None if t is None else t.to(device, non_blocking=True), self.labels[ids].to(device))
+
+
+def _with_views(original: torch.Tensor | None, caches: list, trials: list[dict]) -> torch.Tensor | None:
+    """(1 + V, N, D): the original rows and the same rows of each view's cache; None without views."""
+    if original is None or not caches or all(c is None for c in caches):
+        return None
+    if any(c is None for c in caches):
+        raise ValueError("every augmented view needs a cache for each modality that has one")
+    stacked = [original]
+    for cache in caches:
+        rows = []
+        for t in trials:
+            first, last = trial_frames(t)
+            rows.append(cache.load(t["path"], list(range(first, last + 1))))
+        stacked.append(torch.from_numpy(np.concatenate(rows)))
+    return torch.stack(stacked)
+
+
+def _gather(original, views, rows: torch.Tensor, which: torch.Tensor | None):
+    if original is None:
+        return None
+    if which is None or views is None:
+        return original[rows]
+    return views[which.expand_as(rows), rows]
 
 
 def _sibling_cache(ds: Dataset, cache, source: str, split: str):
