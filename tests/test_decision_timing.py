@@ -7,7 +7,7 @@ import math
 import pytest
 
 from rig.learning.datasets import build_dataset
-from rig.learning.decision_timing import decision_timing, first_decision, format_timing
+from rig.learning.decision_timing import decision_timing, first_decision, format_timing, lift_frame_at
 from tests.conftest_learning import make_trial
 
 
@@ -52,6 +52,10 @@ def test_timing_reports_delay_from_sim_onset_and_false_decisions(tmp_path):
     assert t["median_delay_if_decided_at_lift_frame"] == pytest.approx({0: -2.0, 1: -1.0, 2: 0.0}, abs=1e-3)
     assert "a decision at lift frame 0/1/2 in every slipping trial would be -2.00/-1.00/0.00 frames" in \
         format_timing(t)
+    from protocols.trial_files import read_trial
+    slipping = read_trial(data / "cube" / "trial_000")       # frames at i / 30 s, the lift from frame 12
+    assert lift_frame_at(slipping, 17 / 30.0) == 5 and lift_frame_at(slipping, 17.5 / 30.0) == 5
+    assert lift_frame_at(slipping, 11 / 30.0) is None          # before the lift
 
 
 def _rows_and_windows(tmp_path):

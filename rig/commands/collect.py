@@ -86,23 +86,29 @@ RESCUE_MM = 2.0
 
 
 def print_monitor_summary(summary: dict, obj_dir) -> None:
-    """Per trial: the monitor's decision and its delay after the simulator's slip onset (simulated rig), and
+    """Per trial: the monitor's decision, its lift frame and its delay after the simulator's slip onset (simulated
+    rig; rig evaluate prints the delay a decision at each lift frame would have), and
     how many slipping grasps the reflex rescued: the object was carried off the table (at least RESCUE_MM at
     the top of the lift; the slip before the reflex acted took the rest of the lift)."""
     from protocols.trial_files import read_trial
+    from rig.learning.decision_timing import lift_frame_at
     print("  monitor:")
     rescued = slipping = 0
     carried = []
     for r in summary["trials"]:
         if r["status"] != "done":
             continue
-        m = read_trial(obj_dir / r["trial"]).meta
+        trial = read_trial(obj_dir / r["trial"])
+        m = trial.meta
         mon = m.get("monitor") or {}
         grasp = (m.get("sim") or {}).get("grasp") or {}
         first_t, onset = mon.get("first_active_slip_t"), grasp.get("slip_onset_t")
         delay = ""
+        if first_t is not None:
+            frame = lift_frame_at(trial, first_t)
+            delay = "" if frame is None else f" at lift frame {frame}"
         if first_t is not None and onset is not None:
-            delay = f", delay {(first_t - onset) * 30:+.1f} frames after the slip onset"
+            delay += f", delay {(first_t - onset) * 30:+.1f} frames after the slip onset"
         decision = "slip" if first_t is not None else "no slip"
         extra = f", {mon.get('regrasps', 0)} regrasp(s)" if mon.get("regrasps") else ""
         failed = " (monitor failed)" if mon.get("failed") else ""

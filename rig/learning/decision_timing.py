@@ -58,6 +58,16 @@ def onset_frame_delay(trial, decision_frame: int) -> float | None:
     return (times[decision_frame] - float(onset)) * FPS
 
 
+def lift_frame_at(trial, t: float) -> int | None:
+    """The lift frame (counted from the first valid frame) of the last valid frame captured at or before time
+    t: where a live decision at t sits against the reference delays. None before the lift. Times within 0.1 ms
+    count as the same instant (frames.csv rounds capture times; frames are 33 ms apart)."""
+    first, last = trial.valid_frames
+    times = [float(r["t"]) for r in trial.frames[first:last + 1]]
+    at = sum(1 for x in times if x <= float(t) + 1e-4)
+    return at - 1 if at else None
+
+
 def decision_timing(data_dir, trial_rows: list[dict], window_trials: list[str], window_starts: list[int],
                     p_slip: list[float], seq_len: int, threshold: float = 0.5, confirm: int = 1,
                     trial_cache: dict | None = None) -> dict:
