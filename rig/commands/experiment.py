@@ -28,11 +28,10 @@ def register(sub) -> None:
     li.add_argument("--backbone-weights", default=None,
                     help="torchvision-format state-dict FILE, 'package' (efficientnet_lite0) or 'random'")
     li.add_argument("--rows", default=None,
-                    help="comma-separated rows to run, in table order (default: the selection by validation, "
-                         "the nested bag, the bags of its candidates, the selection by validation, the "
-                         "candidates, tactile-only and visual-only rows; MODEL/MODALITY[+k35][+rel][+change][+flow]"
-                         "[+cw], late:TACTILE_ROW&VISUAL_ROW, bag:MODEL/MODALITY..., 'nested bag' or "
-                         "'selected by validation'; docs/RESULTS.md)")
+                    help="comma-separated rows to run, in table order (default: the nested bag, the bags of its "
+                         "candidates, the selection by validation, the candidates, tactile-only and visual-only rows; "
+                         "MODEL/MODALITY[+k35][+rel][+change][+flow][+cw][+aug], late:TACTILE_ROW&VISUAL_ROW, "
+                         "bag:MODEL/MODALITY..., 'nested bag' or 'selected by validation'; docs/RESULTS.md)")
     li.add_argument("--jobs", type=int, default=None,
                     help="runs trained side by side in worker processes, one torch thread each (default: the CPU "
                          "count; the results do not depend on it)")
