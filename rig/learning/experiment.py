@@ -302,8 +302,9 @@ class Experiment:
 
     def _pair_run(self, row: TrainedRow, key: str) -> dict:
         """One pair run: its log-odds on both held-out objects after every epoch (the epoch is chosen later, per
-        outer fold, on the other objects: rig.learning.pair_bags) and after the last. The per-epoch record
-        (EPOCH_RECORD, written before last.pt records the epoch) survives a crash with the run's last.pt."""
+        outer fold, on the other objects: rig.learning.pair_bags); the last epoch's also stand alone. The
+        per-epoch record (EPOCH_RECORD, written before last.pt records the epoch) survives a crash with the
+        run's last.pt."""
         pair, ds = self.pair_of[key], self.pair_datasets[key]
         run = self.pair_dir(row, key)
         a, b = pair["held_out"]                       # the pair's dataset tests a and "validates" on b
@@ -312,27 +313,24 @@ class Experiment:
         record = json.loads(record_path.read_text()) if (run / "last.pt").exists() and record_path.exists() else {}
 
         def keep_epoch(epoch: int, model) -> None:
-            record[str(epoch)] = {o: self._predict(model, bank)["log_odds"] for o, bank in banks.items()}
+            predicted = {o: self._predict(model, bank) for o, bank in banks.items()}
+            record[str(epoch)] = {o: {"log_odds": w["log_odds"], "loss": w["loss"],
+                                      "accuracy": compute_metrics(w["y_true"], w["y_pred"])["accuracy"]}
+                                  for o, w in predicted.items()}
             atomic_write_json(record_path, record)
 
         self._train_head(row, ds, run, after_epoch=keep_epoch)
-        missing = [e for e in range(1, self.cfg.epochs + 1) if str(e) not in record]
+        epochs = [str(e) for e in range(1, self.cfg.epochs + 1)]
+        missing = [e for e in epochs if e not in record]
         if missing:
-            raise RuntimeError(f"{run}: no held-out log-odds for epochs {missing}; delete the folder to rerun it")
-        net, _, _ = load_checkpoint(run / "checkpoint.pt")
-        last = torch.load(run / "last.pt", map_location="cpu", weights_only=True)
-        if last["epoch"] != self.cfg.epochs:
-            raise RuntimeError(f"{run}: last.pt holds epoch {last['epoch']}, not the last ({self.cfg.epochs})")
-        net.load_state_dict(last["model"])
-        windows = {}
-        for obj, bank in banks.items():
-            w = self._predict(net, bank)
-            windows[obj] = {"trial": w["trial"], "start": w["start"], "y_true": w["y_true"],
-                            "log_odds": w["log_odds"], "loss": w["loss"],
-                            "accuracy": compute_metrics(w["y_true"], w["y_pred"])["accuracy"],
-                            "log_odds_by_epoch": [record[str(e)][obj] for e in range(1, self.cfg.epochs + 1)]}
+            raise RuntimeError(f"{run}: no held-out log-odds for epochs {', '.join(missing)}; delete the folder "
+                               f"to rerun it")
+        last = record[epochs[-1]]
+        windows = {obj: {"trial": bank.trials, "start": bank.starts, "y_true": bank.labels.tolist(), **last[obj],
+                         "log_odds_by_epoch": [record[e][obj]["log_odds"] for e in epochs]}
+                   for obj, bank in banks.items()}
         return {"row": row.name, "model": row.model, "modality": row.modality, "options": list(row.options),
-                "key": key, "held_out": pair["held_out"], "train": pair["train"], "epoch": last["epoch"],
+                "key": key, "held_out": pair["held_out"], "train": pair["train"], "epoch": self.cfg.epochs,
                 "windows": windows}
 
     def _do(self, job: tuple) -> dict:
