@@ -33,25 +33,27 @@ class WindowBank:
         if not trials:
             raise UserError(f"the {split} split of {ds.root} is empty")
         self.split = split
-        offsets, vis, tac, row = {}, [], [], 0
+        offsets, row = {}, 0
+        for t in trials:
+            first, last = trial_frames(t)
+            offsets[t["path"]] = (row, first)
+            row += last - first + 1
         handler = tactile_handler(ds.tactile_kind) if tactile else None
         if handler is not None and handler.image_source:
             tactile_cache = tactile_cache or _sibling_cache(ds, cache, handler.image_source, split)
-        for t in trials:
-            first, last = trial_frames(t)
-            frames = list(range(first, last + 1))
-            offsets[t["path"]] = (row, first)
-            row += len(frames)
-            if cache is not None:
-                vis.append(cache.load(t["path"], frames))
-            if handler is not None and handler.image_source:
-                tac.append(tactile_cache.load(t["path"], frames))
-            elif handler is not None:
-                tac.append(handler.load(read_trial(ds.data_dir / t["path"]), ds.sensors)[first:last + 1])
-        self.visual = torch.from_numpy(np.concatenate(vis)) if vis else None
-        self.tactile = torch.from_numpy(np.concatenate(tac)) if tac else None
-        self._visual_views = _with_views(self.visual, [v for v, _ in views], trials)
-        self._tactile_views = _with_views(self.tactile, [t for _, t in views], trials)
+            self._tactile_views = _cached_rows(tactile_cache, [tc for _, tc in views], trials)
+        elif handler is not None:
+            arrays = []
+            for t in trials:
+                first, last = trial_frames(t)
+                arrays.append(handler.load(read_trial(ds.data_dir / t["path"]), ds.sensors)[first:last + 1])
+            self._tactile_views = torch.from_numpy(np.concatenate(arrays))[None]
+        else:
+            self._tactile_views = None
+        self._visual_views = None if cache is None else _cached_rows(cache, [vc for vc, _ in views], trials)
+        # (1 + V, N, D) per modality: the original frames' rows first, then each view's (no views: V = 0)
+        self.visual = None if self._visual_views is None else self._visual_views[0]
+        self.tactile = None if self._tactile_views is None else self._tactile_views[0]
         self.n_views = 1 + len(views)
         self.seq_len = ds.seq_len
         self._offsets = offsets
@@ -86,33 +88,36 @@ class WindowBank:
         (torch's RNG, which the training loop seeds per epoch), else from the original frames."""
         rows = self.index[ids]
         which = torch.randint(self.n_views, (len(ids), 1)) if augment and self.n_views > 1 else None
-        v = _gather(self.visual, self._visual_views, rows, which)
-        t = _gather(self.tactile, self._tactile_views, rows, which)
+        v = _gather(self._visual_views, rows, which)
+        t = _gather(self._tactile_views, rows, which)
         return (None if v is None else v.to(device, non_blocking=True),
                 None if t is None else t.to(device, non_blocking=True), self.labels[ids].to(device))
 
 
-def _with_views(original: torch.Tensor | None, caches: list, trials: list[dict]) -> torch.Tensor | None:
-    """(1 + V, N, D): the original rows and the same rows of each view's cache; None without views."""
-    if original is None or not caches or all(c is None for c in caches):
-        return None
-    if any(c is None for c in caches):
+def _cached_rows(cache, view_caches: list, trials: list[dict]) -> torch.Tensor:
+    """(1 + V, N, D): the features of the trials' frames from `cache`, then from each view's cache, stacked in the
+    bank's row order (V = 0 where no view has a cache for this modality)."""
+    if all(c is None for c in view_caches):
+        view_caches = []
+    if any(c is None for c in view_caches):
         raise ValueError("every augmented view needs a cache for each modality that has one")
-    stacked = [original]
-    for cache in caches:
+    stacked = []
+    for cache in [cache] + view_caches:
         rows = []
         for t in trials:
             first, last = trial_frames(t)
             rows.append(cache.load(t["path"], list(range(first, last + 1))))
         stacked.append(torch.from_numpy(np.concatenate(rows)))
-    return torch.stack(stacked)
+    return stacked[0][None] if len(stacked) == 1 else torch.stack(stacked)     # no views: no copy
 
 
-def _gather(original, views, rows: torch.Tensor, which: torch.Tensor | None):
-    if original is None:
+def _gather(views: torch.Tensor | None, rows: torch.Tensor, which: torch.Tensor | None):
+    """The windows' rows from the original (which None, or a modality without views) or each window's drawn
+    view."""
+    if views is None:
         return None
-    if which is None or views is None:
-        return original[rows]
+    if which is None or len(views) == 1:
+        return views[0][rows]
     return views[which.expand_as(rows), rows]
 
 
