@@ -48,11 +48,13 @@ IMAGE_SOURCES = {"color": "image", "tactile_color": "tactile_image", "tactile_ch
 AUGMENTABLE = ("color", "tactile_color")
 
 
-def _trial_image(method: str):
-    return lambda trial, frame: getattr(trial, method)(frame)
+def image_loader(source: str):
+    """(trial, frame) -> RGB image of an IMAGE_SOURCES source (a Trial method's name or such a function)."""
+    load = IMAGE_SOURCES[source]
+    return (lambda trial, frame: getattr(trial, load)(frame)) if isinstance(load, str) else load
 
 
-IMAGE_SOURCES.update({view_source(base, view): view_loader(_trial_image(IMAGE_SOURCES[base]), view)
+IMAGE_SOURCES.update({view_source(base, view): view_loader(image_loader(base), view)
                       for base in AUGMENTABLE for view in VIEWS})
 
 
@@ -212,8 +214,7 @@ class FeatureCache:
 
         for rel in mine:
             trial = read_trial(self.data_dir / rel)
-            source = IMAGE_SOURCES[self.source]
-            load_image = getattr(trial, source) if isinstance(source, str) else functools.partial(source, trial)
+            load_image = functools.partial(image_loader(self.source), trial)
             pending[rel] = []
             for frame in todo[rel]:
                 batch.append((rel, frame, self.preprocess(load_image(frame)[None])))
