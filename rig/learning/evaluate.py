@@ -119,6 +119,10 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
         raise UserError("--choose-rule picks the decision rule on the validation split (--split val), never on "
                         "the test objects")
     config = read_run_config(run)
+    args = config.get("args") or {}
+    if args.get("tactile_source") not in (None, "tactile_color") and args.get("modality") != "visual":
+        raise UserError(f"the run read {args['tactile_source']} GelSight inputs, which only `rig experiment` "
+                        f"makes; evaluate it there (its OUT/runs/.../result.json holds its predictions)")
     model, spec, extra = _load_model(run, config)
     ds = load_dataset(dataset)
     if spec["modality"] != "visual":
@@ -150,7 +154,8 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
         if optical:
             tactile_cache = prepare_features(ds, backbone, ctx, progress=progress, preprocess=preprocess,
                                              preprocess_id=preprocess_id, splits=(split,), source="tactile_color")
-    bank = WindowBank(ds, split, cache, spec["modality"] != "visual", tactile_cache)
+    bank = WindowBank(ds, split, cache, spec["modality"] != "visual", tactile_cache,
+                      object_norm=bool(args.get("object_norm")))
     model.to(ctx.device)
     probs, loss = predict(model, bank, ctx.device)
     y_pred = probs.argmax(1).tolist()

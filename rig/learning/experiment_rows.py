@@ -14,6 +14,9 @@ cnn-mstcn/both                 the paper's network: branch kernels 5,5, absolute
   +cw                          class-weighted cross-entropy (inverse class frequency of the train windows)
   +aug                         training windows drawn from augmented views too (mirrored, cropped, colour-jittered
                                frames through the frozen backbone: rig.learning.augment_views)
+  +norm                        every input dimension standardised per object over that object's frames
+                               (rig.learning.object_norm): TRANSDUCTIVE, a held-out object's own unlabelled
+                               frames set its statistics, so its rows are marked and never a default
 ```
 
 Two kinds of rows train nothing; they combine the trained rows' per-fold results, and every choice they make is
@@ -46,7 +49,8 @@ SELECTED = "selected by validation"
 LATE_PREFIX = "late:"
 LATE_GAINS = (0.0, 0.25, 0.5, 1.0)
 OPTIONS = {"k35": "kernels 3,5", "rel": "window-relative inputs", "change": "GelSight change images",
-           "flow": "GelSight marker flow", "cw": "class weights", "aug": "augmented views"}
+           "flow": "GelSight marker flow", "cw": "class weights", "aug": "augmented views",
+           "norm": "per-object standardisation (transductive)"}
 PAPER_KERNELS = (5, 5)
 
 
@@ -83,6 +87,10 @@ class TrainedRow:
     @property
     def augment(self) -> bool:
         return "aug" in self.options
+
+    @property
+    def object_norm(self) -> bool:
+        return "norm" in self.options
 
     @property
     def folder(self) -> str:

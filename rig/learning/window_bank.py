@@ -13,6 +13,7 @@ from protocols.trial_files import read_trial
 from rig.errors import UserError
 from rig.learning.datasets import Dataset, tactile_handler, trial_frames
 from rig.learning.features import FeatureCache, window_needs
+from rig.learning.object_norm import standardise_per_object
 
 
 class WindowBank:
@@ -25,10 +26,13 @@ class WindowBank:
 
     views: augmented views (rig.learning.augment_views), each a (camera cache, optical tactile cache) pair of
     the same frames transformed (None: that modality has no such view). `batch(ids, augment=True)` draws each
-    window whole from the original or one of the views, the same one for both modalities."""
+    window whole from the original or one of the views, the same one for both modalities.
+
+    object_norm: every input dimension standardised per object over the split's frames of that object
+    (rig.learning.object_norm; transductive for a held-out object)."""
 
     def __init__(self, ds: Dataset, split: str, cache=None, tactile: bool = True, tactile_cache=None,
-                 views: tuple = ()):
+                 views: tuple = (), object_norm: bool = False):
         trials = ds.trials(split)
         if not trials:
             raise UserError(f"the {split} split of {ds.root} is empty")
@@ -51,6 +55,14 @@ class WindowBank:
         else:
             self._tactile_views = None
         self._visual_views = None if cache is None else _cached_rows(cache, [vc for vc, _ in views], trials)
+        if object_norm:
+            spans: dict[str, list[tuple[int, int]]] = {}
+            for t in trials:
+                first, last = trial_frames(t)
+                start = offsets[t["path"]][0]
+                spans.setdefault(t["object"], []).append((start, start + last - first + 1))
+            self._visual_views, self._tactile_views = (None if v is None else standardise_per_object(v, spans)
+                                                       for v in (self._visual_views, self._tactile_views))
         # (1 + V, N, D) per modality: the original frames' rows first, then each view's (no views: V = 0)
         self.visual = None if self._visual_views is None else self._visual_views[0]
         self.tactile = None if self._tactile_views is None else self._tactile_views[0]

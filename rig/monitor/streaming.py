@@ -147,6 +147,9 @@ def load_run(run_dir: str | Path, backbone_weights: str | None = None) -> Monito
             cfg = json.loads((run / "config.json").read_text())
         except (OSError, ValueError) as err:
             raise MonitorError(f"{run / 'config.json'} is unreadable ({err}); re-run `rig train`") from None
+    if (cfg.get("args") or {}).get("object_norm"):
+        raise MonitorError(f"{run}: the model was trained on inputs standardised per object, which needs a new "
+                           f"object's frames before its first decision: it cannot run live; train without it")
     try:
         model, spec, extra = load_checkpoint(ckpt)
     except UserError as err:

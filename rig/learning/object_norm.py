@@ -1,0 +1,33 @@
+"""Per-object standardisation of a bank's per-frame inputs (issue 16's "per-object normalisation").
+
+Why: on Li et al.'s data the heads classify a grasp by how its object looks to the frozen backbone, and a held-out
+object whose features sit off the training objects' scale lands on one side of the decision boundary whole (all
+its windows "slip" or all "stable"). Standardising every input dimension per object (minus the object's mean,
+over its standard deviation, both over all frames of that object's trials in the split) removes that offset and
+leaves what changes from grasp to grasp and frame to frame.
+
+What it reads, said plainly because it is transductive: a held-out object's statistics come from its own frames
+(every frame of every grasp of it in the split, no labels). A rule that uses it reads the test object's unlabelled
+frames, so its figure is not comparable with a rule that reads nothing of the test object, and a live monitor
+cannot use it (a new object's statistics exist only after its grasps): `rig monitor` refuses such a run.
+"""
+from __future__ import annotations
+
+import torch
+
+MIN_STD = 1e-6       # a dimension constant over an object's frames becomes 0 there instead of dividing by 0
+
+
+def standardise_per_object(views: torch.Tensor, spans: dict[str, list[tuple[int, int]]]) -> torch.Tensor:
+    """views: (V, N, D), the original rows first (index 0), then augmented views of the same frames; spans:
+    object -> its (start, stop) row ranges. Each object's rows of every view become (x - mean) / std with the mean
+    and standard deviation of that object's ORIGINAL rows, per dimension; rows of no object are left as they are.
+    Returns a new tensor."""
+    out = views.clone()
+    for ranges in spans.values():
+        rows = torch.cat([torch.arange(a, b) for a, b in ranges])
+        original = views[0, rows].double()
+        mean = original.mean(0)
+        std = original.std(0, unbiased=False).clamp_min(MIN_STD)
+        out[:, rows] = ((views[:, rows].double() - mean) / std).to(views.dtype)
+    return out
