@@ -332,6 +332,9 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
     capsys.readouterr()
     assert _cli(argv, monkeypatch) == 0                                 # a rerun trains nothing
     assert "test accuracy" not in capsys.readouterr().err
+    fold_rows = [r for r in rows if r not in (NESTED_BAG, "bag:cnn-lstm/both")]     # no pair runs this time:
+    fold_argv = argv[:argv.index("--rows") + 1] + [",".join(fold_rows), "--no-progress"]     # the same OUT
+    assert _cli(fold_argv, monkeypatch) == 0 and "test accuracy" not in capsys.readouterr().err
     settings = tmp_path / "exp" / "experiment.json"                     # an OUT whose pair runs kept the last
     old = json.loads(settings.read_text())                             # epoch only (before they kept each)
     settings.write_text(json.dumps({**old, "pair_predictions": None}))

@@ -212,6 +212,8 @@ class Experiment:
         path = self.out / SETTINGS
         if path.exists():
             old = json.loads(path.read_text())
+            if old.get("pair_predictions") is None and not any((self.out / "pairs").glob(f"*/*/{RESULT}")):
+                old["pair_predictions"] = PAIR_PREDICTIONS     # no pair run finished yet: none kept another way
             diff = [k for k in _BINDING if old.get(k) != settings.get(k)]
             if diff:
                 raise UserError(f"{self.out} holds an experiment with other settings ({', '.join(diff)} differ): "
@@ -391,7 +393,7 @@ class Experiment:
                          "lr": self.cfg.lr, "batch_size": self.cfg.batch_size, "seed": self.cfg.seed,
                          "backbone": bb, "backbone_weights": bb["weights"], "folds": folds,
                          "rows": [_name(r) for r in self.rows],
-                         "pair_predictions": PAIR_PREDICTIONS if pairs else None}
+                         "pair_predictions": PAIR_PREDICTIONS}
         self._check_settings(self.settings)
         self.log(f"leave-one-object-out over {len(objects)} objects, {len(self.trained)} trained rows, "
                  f"{len(self.paired)} bagged configurations over {len(pairs)} pairs, backbone: {bb['note']}")
