@@ -297,7 +297,7 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
         (src / f"{obj}_result.dat").write_text((SAMPLE / "data" / "object001_result.dat").read_text())
     assert _cli(["import", "li2018", str(tmp_path / "src"), "--data", str(tmp_path / "data")], monkeypatch) == 0
     rows = [NESTED_BAG, "bag:cnn-lstm/both", SELECTED, "cnn-mstcn/both", "cnn-lstm/tactile+flow", "cnn-lstm/visual",
-            "late:cnn-lstm/tactile+flow&cnn-lstm/visual"]
+            "late:cnn-lstm/tactile+flow&cnn-lstm/visual", "cnn-lstm/both+norm"]
     argv = ["experiment", "li2018", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "exp"),
             "--epochs", "1", "--rows", ",".join(rows), "--no-progress"]
     assert _cli(argv, monkeypatch) == 0
@@ -324,6 +324,9 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
         assert all(w["log_odds_by_epoch"] == [w["log_odds"]] for w in result["windows"].values())
         assert sorted(json.loads((run / "held_out_by_epoch.json").read_text())) == ["1"]
     assert "after epoch 1" in printed and saved["rows"][0]["best_epochs"] == {o: 1 for o in saved["rows"][0]["chosen"]}
+    for row, normed in (("cnn-lstm_both+norm", True), ("cnn-mstcn_both", False)):   # +norm reaches the training
+        config = json.loads((tmp_path / "exp" / "runs" / row / "object001" / "config.json").read_text())
+        assert config["args"]["object_norm"] is normed
     flow = FlowExtractor().name
     flow_dirs = [p for p in (tmp_path / "exp" / "cache").iterdir() if p.name.startswith(flow)]
     assert len(flow_dirs) == 1 and len(list(flow_dirs[0].glob("*.npz"))) == 3 * 2
