@@ -302,7 +302,9 @@ def test_end_to_end_on_the_two_real_sample_grasps(tmp_path, monkeypatch, capsys)
             "--epochs", "1", "--rows", ",".join(rows), "--no-progress"]
     assert _cli(argv, monkeypatch) == 0
     printed = capsys.readouterr().out
-    assert f"| {SELECTED} | both |" in printed and "| cnn-mstcn/both (the paper's network) | both |" in printed and "79.28" in printed
+    assert "| cnn-mstcn/both (the paper's network) | both |" in printed and "79.28" in printed
+    mark = "(transductive: per-object statistics)"       # +norm, and the selection that may choose it
+    assert f"| cnn-lstm/both+norm {mark} | both |" in printed and f"| {SELECTED} {mark} | both |" in printed
     saved = json.loads((tmp_path / "exp" / "results.json").read_text())
     assert [r["row"] for r in saved["rows"]] == rows and saved["default"] == NESTED_BAG
     assert f"| {NESTED_BAG} | both |" in printed

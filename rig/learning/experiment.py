@@ -560,8 +560,23 @@ def ablation(rows: list[dict]) -> list[dict]:
     return out
 
 
-def _label(row: str) -> str:
-    return f"{row} (the paper's network)" if row == PAPER_NETWORK else row
+def _label(row: str, settings: dict) -> str:
+    """The row's name in the tables, marked where it is the paper's network or reads a held-out object's frames
+    for its statistics (+norm, or a derived row with such candidates)."""
+    if row == PAPER_NETWORK:
+        return f"{row} (the paper's network)"
+    candidates = {NESTED_BAG: settings.get("bag_candidates", []), SELECTED: settings.get("candidates", [])}
+    if any(_transductive(parse_row(c)) for c in candidates.get(row, [])) or (
+            row not in DERIVED and _transductive(parse_row(row))):
+        return f"{row} (transductive: per-object statistics)"
+    return row
+
+
+def _transductive(row) -> bool:
+    """Whether a parsed row standardises its inputs per object (a late-fusion or bag row through its parts)."""
+    if isinstance(row, LateRow):
+        return row.tactile.object_norm or row.visual.object_norm
+    return (row.config if isinstance(row, BagRow) else row).object_norm
 
 
 def _pct(v: float) -> str:
@@ -578,7 +593,7 @@ def format_report(report: dict) -> str:
              "|---|---|---:|---:|---:|---:|---|"]
     for r in report["rows"]:
         p, ci = r["pooled"], r["fold_interval"]
-        lines.append(f"| {_label(r['row'])} | {r['modality']} | {_pct(p['accuracy'])} | {_pct(p['precision'])} | "
+        lines.append(f"| {_label(r['row'], s)} | {r['modality']} | {_pct(p['accuracy'])} | {_pct(p['precision'])} | "
                      f"{_pct(p['recall'])} | {_pct(p['f1'])} | {_pct(ci['mean'])} "
                      f"[{_pct(ci['low'])}, {_pct(ci['high'])}] |")
     if report.get("always_stable"):
@@ -593,7 +608,7 @@ def format_report(report: dict) -> str:
               "| row | " + " | ".join(objects) + " |", "|---|" + "---:|" * len(objects)]
     for r in report["rows"]:
         cells = [_pct(r["fold_accuracy"].get(o)) for o in objects]
-        lines.append(f"| {_label(r['row'])} | " + " | ".join(cells) + " |")
+        lines.append(f"| {_label(r['row'], s)} | " + " | ".join(cells) + " |")
     for r in report["rows"]:
         if r["row"] == SELECTED:
             lines += ["", f"Row \"{r['row']}\": the row chosen per fold on the validation object, among "
