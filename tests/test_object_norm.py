@@ -41,6 +41,11 @@ def test_each_object_is_standardised_by_its_own_frames_only():
     changed[:, 6:] *= 10.0                                           # another object's frames change ...
     assert torch.equal(standardise_per_object(changed, spans)[:, :6], out[:, :6])   # ... a's do not
     assert torch.equal(views, torch.stack([torch.cat([a, b]), torch.cat([a, b]) + 1.0]))  # input untouched
+    others = standardise_per_object(views, spans, exclude_own_grasp=True)   # each grasp by the OTHER grasps
+    ref = views[0, 2:6].double()
+    expected = (views[0, :2].double() - ref.mean(0)) / ref.std(0, unbiased=False)
+    assert torch.allclose(others[0, :2].double(), expected, atol=1e-5)
+    assert torch.equal(others[:, 6:], out[:, 6:])                     # b has one grasp: its own statistics
 
 
 class _OffsetCache:
@@ -93,6 +98,10 @@ def test_a_run_trains_and_evaluates_on_standardised_inputs_and_cannot_run_live(d
 def test_norm_rows_parse_and_evaluate_refuses_inputs_only_the_experiment_makes(tmp_path):
     row = parse_row("cnn-lstm/both+norm+rel")
     assert row.name == "cnn-lstm/both+rel+norm" and row.object_norm and not parse_row("cnn-lstm/both+rel").object_norm
+    other = parse_row("cnn-tcn/both+onorm")
+    assert other.object_norm and other.norm_other_grasps and not row.norm_other_grasps
+    with pytest.raises(UserError, match="choose one"):
+        parse_row("cnn-tcn/both+norm+onorm")
     run = tmp_path / "flow-run"
     run.mkdir()
     (run / "config.json").write_text(json.dumps({"args": {"modality": "both", "tactile_source": "tactile_flow"},

@@ -155,7 +155,7 @@ def evaluate_run(run, dataset, split: str = "test", backbone=None, preprocess=No
             tactile_cache = prepare_features(ds, backbone, ctx, progress=progress, preprocess=preprocess,
                                              preprocess_id=preprocess_id, splits=(split,), source="tactile_color")
     bank = WindowBank(ds, split, cache, spec["modality"] != "visual", tactile_cache,
-                      object_norm=bool(args.get("object_norm")))
+                      object_norm=bool(args.get("object_norm")), norm_other_grasps=bool(args.get("norm_other_grasps")))
     model.to(ctx.device)
     probs, loss = predict(model, bank, ctx.device)
     y_pred = probs.argmax(1).tolist()

@@ -271,7 +271,7 @@ class Experiment:
                            seed=self.cfg.seed, resume=resume, device="cpu", progress=False,
                            kernels=row.kernels, relative=row.relative, tactile_source=row.tactile_source,
                            class_weights=row.class_weights, augment=row.augment, object_norm=row.object_norm,
-                           plot=False)
+                           norm_other_grasps=row.norm_other_grasps, plot=False)
         return train(tcfg, backbone=self.backbone, preprocess=self.preprocess, preprocess_id=self.preprocess_id,
                      after_epoch=after_epoch)
 
@@ -279,7 +279,8 @@ class Experiment:
         """Every window of one split of `ds`, with the cached features `row` reads."""
         uses_visual = row.modality in ("visual", "both")
         return WindowBank(ds, split, self.caches["color"] if uses_visual else None, row.tactile_source is not None,
-                          self.caches.get(row.tactile_source), object_norm=row.object_norm)
+                          self.caches.get(row.tactile_source), object_norm=row.object_norm,
+                          norm_other_grasps=row.norm_other_grasps)
 
     def _predict(self, net, bank: WindowBank) -> dict:
         """The run's predictions on every window of one bank: labels, log-odds of stable, mean loss."""

@@ -17,6 +17,8 @@ cnn-mstcn/both                 the paper's network: branch kernels 5,5, absolute
   +norm                        every input dimension standardised per object over that object's frames
                                (rig.learning.object_norm): TRANSDUCTIVE, a held-out object's own unlabelled
                                frames set its statistics, so its rows are marked and never a default
+  +onorm                       the same, but each grasp standardised by its object's OTHER grasps only (what a
+                               calibration on earlier grasps of a new object gives; still transductive)
 ```
 
 Two kinds of rows train nothing; they combine the trained rows' per-fold results, and every choice they make is
@@ -50,7 +52,8 @@ LATE_PREFIX = "late:"
 LATE_GAINS = (0.0, 0.25, 0.5, 1.0)
 OPTIONS = {"k35": "kernels 3,5", "rel": "window-relative inputs", "change": "GelSight change images",
            "flow": "GelSight marker flow", "cw": "class weights", "aug": "augmented views",
-           "norm": "per-object standardisation (transductive)"}
+           "norm": "per-object standardisation (transductive)",
+           "onorm": "per-object standardisation from the object's other grasps (transductive)"}
 PAPER_KERNELS = (5, 5)
 
 
@@ -90,7 +93,11 @@ class TrainedRow:
 
     @property
     def object_norm(self) -> bool:
-        return "norm" in self.options
+        return "norm" in self.options or "onorm" in self.options
+
+    @property
+    def norm_other_grasps(self) -> bool:
+        return "onorm" in self.options
 
     @property
     def folder(self) -> str:
@@ -150,6 +157,8 @@ def parse_row(name: str):
         raise UserError(f"row {name!r}: +change and +flow are about GelSight frames; a visual-only row has none")
     if "change" in opts and "flow" in opts:
         raise UserError(f"row {name!r}: +change and +flow are two inputs for the GelSight branch; choose one")
+    if "norm" in opts and "onorm" in opts:
+        raise UserError(f"row {name!r}: +norm and +onorm are two ways to standardise per object; choose one")
     if "aug" in opts and ("change" in opts or "flow" in opts):
         raise UserError(f"row {name!r}: +aug has views of the raw GelSight frames only, not of +change or +flow")
     canonical = base + "".join(f"+{o}" for o in OPTIONS if o in opts)

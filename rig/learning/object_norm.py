@@ -10,6 +10,8 @@ What it reads, said plainly because it is transductive: a held-out object's stat
 (every frame of every grasp of it in the split, no labels). A rule that uses it reads the test object's unlabelled
 frames, so its figure is not comparable with a rule that reads nothing of the test object, and a live monitor
 cannot use it (a new object's statistics exist only after its grasps): `rig monitor` refuses such a run.
+The variant that leaves each grasp's own frames out of its statistics (`exclude_own_grasp`, `+onorm` rows) is
+what a calibration on other grasps of a new object would give.
 """
 from __future__ import annotations
 
@@ -18,16 +20,25 @@ import torch
 MIN_STD = 1e-6       # a dimension constant over an object's frames becomes 0 there instead of dividing by 0
 
 
-def standardise_per_object(views: torch.Tensor, spans: dict[str, list[tuple[int, int]]]) -> torch.Tensor:
+def standardise_per_object(views: torch.Tensor, spans: dict[str, list[tuple[int, int]]],
+                           exclude_own_grasp: bool = False) -> torch.Tensor:
     """views: (V, N, D), the original rows first (index 0), then augmented views of the same frames; spans:
-    object -> its (start, stop) row ranges. Each object's rows of every view become (x - mean) / std with the mean
-    and standard deviation of that object's ORIGINAL rows, per dimension; rows of no object are left as they are.
-    Returns a new tensor."""
+    object -> its (start, stop) row ranges, one per grasp (trial). Each object's rows of every view become
+    (x - mean) / std with the mean and standard deviation of that object's ORIGINAL rows, per dimension; rows of
+    no object are left as they are. exclude_own_grasp: each grasp's rows with the statistics of the object's
+    OTHER grasps only (a calibration from other grasps of the object, not from the grasp judged; an object
+    with one grasp uses its own). Returns a new tensor."""
     out = views.clone()
     for ranges in spans.values():
-        rows = torch.cat([torch.arange(a, b) for a, b in ranges])
-        original = views[0, rows].double()
-        mean = original.mean(0)
-        std = original.std(0, unbiased=False).clamp_min(MIN_STD)
-        out[:, rows] = ((views[:, rows].double() - mean) / std).to(views.dtype)
+        groups = [torch.arange(a, b) for a, b in ranges]
+        if not exclude_own_grasp or len(groups) < 2:
+            groups = [torch.cat(groups)]
+            references = groups
+        else:
+            references = [torch.cat(groups[:i] + groups[i + 1:]) for i in range(len(groups))]
+        for rows, reference in zip(groups, references):
+            original = views[0, reference].double()
+            mean = original.mean(0)
+            std = original.std(0, unbiased=False).clamp_min(MIN_STD)
+            out[:, rows] = ((views[:, rows].double() - mean) / std).to(views.dtype)
     return out

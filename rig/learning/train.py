@@ -88,6 +88,7 @@ class TrainConfig:
     augment: bool = False                # train windows drawn from augmented views too (rig.learning.augment_views)
     object_norm: bool = False            # inputs standardised per object (rig.learning.object_norm; transductive:
                                          # rig experiment's +norm rows only, refused by the live monitor)
+    norm_other_grasps: bool = False      # with object_norm: each grasp by its object's OTHER grasps (+onorm rows)
     plot: bool = True                    # RUN/curve.png (matplotlib: ~1-5 s a run, more than a small run's
                                          # training; rig experiment's many runs keep curve.csv only)
     weight_decay: float = 0.0
@@ -240,8 +241,9 @@ def _train(cfg, ds, ctx, backbone, preprocess, preprocess_id, build_model, model
     views = _augmented_views(cfg, ds, ctx, backbone, preprocess, preprocess_id, cache, tactile_source)
     if backbone is not None:
         backbone.cpu()
-    train_bank = WindowBank(ds, "train", cache, uses_tactile, tactile_cache, views=views, object_norm=cfg.object_norm)
-    val_bank = WindowBank(ds, "val", cache, uses_tactile, tactile_cache, object_norm=cfg.object_norm)
+    norm = {"object_norm": cfg.object_norm, "norm_other_grasps": cfg.norm_other_grasps}
+    train_bank = WindowBank(ds, "train", cache, uses_tactile, tactile_cache, views=views, **norm)
+    val_bank = WindowBank(ds, "val", cache, uses_tactile, tactile_cache, **norm)
 
     model.to(ctx.device)
     prev_threads = torch.get_num_threads()

@@ -29,10 +29,11 @@ class WindowBank:
     window whole from the original or one of the views, the same one for both modalities.
 
     object_norm: every input dimension standardised per object over the split's frames of that object
-    (rig.learning.object_norm; transductive for a held-out object)."""
+    (rig.learning.object_norm; transductive for a held-out object); norm_other_grasps: each grasp by the
+    object's other grasps only."""
 
     def __init__(self, ds: Dataset, split: str, cache=None, tactile: bool = True, tactile_cache=None,
-                 views: tuple = (), object_norm: bool = False):
+                 views: tuple = (), object_norm: bool = False, norm_other_grasps: bool = False):
         trials = ds.trials(split)
         if not trials:
             raise UserError(f"the {split} split of {ds.root} is empty")
@@ -61,8 +62,9 @@ class WindowBank:
                 first, last = trial_frames(t)
                 start = offsets[t["path"]][0]
                 spans.setdefault(t["object"], []).append((start, start + last - first + 1))
-            self._visual_views, self._tactile_views = (None if v is None else standardise_per_object(v, spans)
-                                                       for v in (self._visual_views, self._tactile_views))
+            self._visual_views, self._tactile_views = (
+                None if v is None else standardise_per_object(v, spans, exclude_own_grasp=norm_other_grasps)
+                for v in (self._visual_views, self._tactile_views))
         # (1 + V, N, D) per modality: the original frames' rows first, then each view's (no views: V = 0)
         self.visual = None if self._visual_views is None else self._visual_views[0]
         self.tactile = None if self._tactile_views is None else self._tactile_views[0]
