@@ -91,6 +91,13 @@ def test_a_run_trains_and_evaluates_on_standardised_inputs_and_cannot_run_live(d
     _, loss_normed = predict(model, WindowBank(ds, "test", cache, True, object_norm=True), torch.device("cpu"))
     _, loss_plain = predict(model, WindowBank(ds, "test", cache, True), torch.device("cpu"))
     assert m["loss"] == pytest.approx(loss_normed) and loss_normed != pytest.approx(loss_plain)
+    config = json.loads((out / "config.json").read_text())            # the same run, as if trained with +onorm:
+    config["args"]["norm_other_grasps"] = True                          # rig evaluate standardises each grasp by
+    (out / "config.json").write_text(json.dumps(config))                # the other grasps of its object
+    others = evaluate_run(out, ds.root, backbone=bb, device="cpu", progress=False, write=False, **TINY)
+    _, loss_others = predict(model, WindowBank(ds, "test", cache, True, object_norm=True, norm_other_grasps=True),
+                             torch.device("cpu"))
+    assert others["loss"] == pytest.approx(loss_others) and loss_others != pytest.approx(loss_normed)
     with pytest.raises(MonitorError, match="standardised per object"):
         load_run(out)
 
