@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from protocols.trial_files import TrialWriter, trial_name
+from rig.learning.datasets import build_dataset
 
 IDLE_XY = 32800
 IDLE_Z = 37400
@@ -85,6 +86,14 @@ def make_data(data_dir: Path, objects: dict[str, str] | None = None, trials_per_
         for j in range(2 * trials_per_label):
             make_trial(data_dir, obj, j, j % 2, category=cat, color=color, seed=k, **kw)
     return Path(data_dir)
+
+
+
+def small_dataset(base: Path):
+    """A dataset of the six default objects, 2 stable and 2 slip trials each of 9 valid frames, 5-frame windows:
+    cube_a and ball_a tested, can_a validating, the rest training."""
+    data = make_data(base / "data", trials_per_label=2, n_valid=9)
+    return build_dataset(data, base / "ds", seq_len=5, test_objects="cube_a,ball_a", val_objects="can_a")
 
 
 class TinyBackbone(nn.Module):

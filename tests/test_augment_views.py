@@ -11,12 +11,11 @@ import torch
 
 from rig.errors import UserError
 from rig.learning.augment_views import augment, view_loader, view_source
-from rig.learning.datasets import build_dataset
 from rig.learning.experiment_rows import parse_row
 from rig.learning.features import IMAGE_SOURCES
 from rig.learning.train import TrainConfig, train
 from rig.learning.window_bank import WindowBank
-from tests.conftest_learning import TinyBackbone, make_data, tiny_preprocess
+from tests.conftest_learning import TinyBackbone, small_dataset, tiny_preprocess
 
 
 def _trial(name: str):
@@ -54,9 +53,7 @@ class _ConstantCache:
 
 @pytest.fixture(scope="module")
 def ds(tmp_path_factory):
-    base = tmp_path_factory.mktemp("aug")
-    data = make_data(base / "data", trials_per_label=2, n_valid=9)
-    return build_dataset(data, base / "ds", seq_len=5, test_objects="cube_a,ball_a", val_objects="can_a")
+    return small_dataset(tmp_path_factory.mktemp("aug"))
 
 
 def test_an_augmented_batch_draws_each_window_whole_from_one_view(ds):

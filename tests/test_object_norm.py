@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from rig.errors import UserError
-from rig.learning.datasets import build_dataset
 from rig.learning.evaluate import evaluate_run
 from rig.learning.experiment_rows import parse_row
 from rig.learning.features import FeatureCache
@@ -18,7 +17,7 @@ from rig.learning.train import TrainConfig, train
 from rig.learning.window_bank import WindowBank, predict
 from rig.models.checkpoint import load_checkpoint
 from rig.monitor.streaming import MonitorError, load_run
-from tests.conftest_learning import TinyBackbone, make_data, tiny_preprocess
+from tests.conftest_learning import TinyBackbone, small_dataset, tiny_preprocess
 
 TINY = {"preprocess": tiny_preprocess, "preprocess_id": "tiny"}
 
@@ -61,9 +60,7 @@ class _OffsetCache:
 
 @pytest.fixture(scope="module")
 def ds(tmp_path_factory):
-    base = tmp_path_factory.mktemp("norm")
-    data = make_data(base / "data", trials_per_label=2, n_valid=9)
-    return build_dataset(data, base / "ds", seq_len=5, test_objects="cube_a,ball_a", val_objects="can_a")
+    return small_dataset(tmp_path_factory.mktemp("norm"))
 
 
 def test_a_bank_removes_each_objects_offset_and_scale(ds):
