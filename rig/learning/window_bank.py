@@ -39,9 +39,11 @@ class WindowBank:
             raise UserError(f"the {split} split of {ds.root} is empty")
         self.split = split
         offsets, row = {}, 0
+        grasp_rows: dict[str, list[tuple[int, int]]] = {}      # object -> each of its trials' (start, stop) rows
         for t in trials:
             first, last = trial_frames(t)
             offsets[t["path"]] = (row, first)
+            grasp_rows.setdefault(t["object"], []).append((row, row + last - first + 1))
             row += last - first + 1
         handler = tactile_handler(ds.tactile_kind) if tactile else None
         if handler is not None and handler.image_source:
@@ -57,13 +59,8 @@ class WindowBank:
             self._tactile_views = None
         self._visual_views = None if cache is None else _cached_rows(cache, [vc for vc, _ in views], trials)
         if object_norm:
-            spans: dict[str, list[tuple[int, int]]] = {}
-            for t in trials:
-                first, last = trial_frames(t)
-                start = offsets[t["path"]][0]
-                spans.setdefault(t["object"], []).append((start, start + last - first + 1))
             self._visual_views, self._tactile_views = (
-                None if v is None else standardise_per_object(v, spans, exclude_own_grasp=norm_other_grasps)
+                None if v is None else standardise_per_object(v, grasp_rows, exclude_own_grasp=norm_other_grasps)
                 for v in (self._visual_views, self._tactile_views))
         # (1 + V, N, D) per modality: the original frames' rows first, then each view's (no views: V = 0)
         self.visual = None if self._visual_views is None else self._visual_views[0]
