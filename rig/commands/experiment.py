@@ -30,7 +30,8 @@ def register(sub) -> None:
     li.add_argument("--rows", default=None,
                     help="comma-separated rows to run, in table order (default: the nested bag, the bags of its "
                          "candidates, the selection by validation, the candidates, tactile-only and visual-only rows; "
-                         "MODEL/MODALITY[+k35][+rel][+change][+flow][+cw][+aug][+norm|+onorm], late:TACTILE_ROW&VISUAL_ROW, "
+                         "MODEL/MODALITY[+k35][+rel][+change][+flow][+cw][+aug][+norm|+onorm], "
+                         "late:TACTILE_ROW&VISUAL_ROW, "
                          "bag:MODEL/MODALITY..., 'nested bag' or 'selected by validation'; docs/RESULTS.md)")
     li.add_argument("--jobs", type=int, default=None,
                     help="runs trained side by side in worker processes, one torch thread each (default: the CPU "
