@@ -452,8 +452,8 @@ class SimXArmAPI:
                 return HAS_ERROR
             t_end = self._world.arm.move_linear(np.asarray(target), spd, acc)
             self._last_tcp_speed, self._last_tcp_acc = spd, acc
-            self.motion_commands.append({"t": self._now(), "target": target, "speed": spd, "acc": acc,
-                                         "t_end": t_end})
+            self.motion_commands.append({"t": self._world.arm.motion_start_t, "target": target, "speed": spd,
+                                         "acc": acc, "t_end": t_end})
         if wait:
             return self._wait_move(timeout)
         return OK

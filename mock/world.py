@@ -145,6 +145,12 @@ class ArmPlant:
         return p, v, a, t < m.t_end
 
     @property
+    def motion_start_t(self) -> float:
+        """When the current motion began on the simulated clock (a reader of the clock afterwards may already be a
+        physics step later)."""
+        return self._motion.t0
+
+    @property
     def motion_end_t(self) -> float:
         return self._motion.t_end
 

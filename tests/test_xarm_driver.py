@@ -191,9 +191,7 @@ def test_move_to_reaches_the_pose_in_the_time_the_profile_takes(rig):
     assert rig.arm.pose() == pytest.approx(target, abs=1e-6)
     expected = trapezoid_duration(math.dist(start[:3], target[:3]), 150, 1000)
     cmd = rig.api.motion_commands[-1]
-    # The plant's profile (the record's "t" is read just after the plant started: at unlimited simulation speed
-    # the clock may have taken a 2 ms physics step in between).
-    assert cmd["t_end"] - cmd["t"] == pytest.approx(expected, abs=0.005)
+    assert cmd["t_end"] - cmd["t"] == pytest.approx(expected)              # the plant's own profile
     assert rig.clock.now() >= cmd["t_end"] and rig.clock.now() - t0 >= expected   # returned after the end
     assert not rig.world.arm.state(rig.clock.now())[3]
 
