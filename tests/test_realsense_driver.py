@@ -16,6 +16,7 @@ from mock.catalog import load_catalog                      # noqa: E402
 from mock.sim_camera import SimD455                        # noqa: E402
 from mock.simclock import SimClock                         # noqa: E402
 from mock.world import World                               # noqa: E402
+from tests.frame_reading import read_past_gap             # noqa: E402
 
 
 class PatternD455(SimD455):
@@ -97,13 +98,11 @@ def test_crop_and_resize(rig, crop, out):
 def test_dropped_frames_are_counted_from_frame_numbers(rig):
     camera, device = rig()
     camera.start()
-    _read(camera, 5)
+    first = _read(camera, 5)
     device.drop_frames(4)
-    # Frames rendered before the drop may still be buffered (the simulation runs up to a queue ahead of
-    # the reader), so read well past the point where the gap must have appeared.
-    frames = _read(camera, 20)
+    frames = read_past_gap(camera, before=first)
     gaps = [b.seq - a.seq for a, b in zip(frames, frames[1:])]
-    assert sorted(gaps) == [1] * 18 + [5]
+    assert sorted(gaps) == [1] * (len(gaps) - 1) + [5]
     assert camera.stats.dropped == 4
     assert camera.describe().extra["dropped_by_number"] == 4
 
@@ -218,7 +217,7 @@ def test_jittered_and_stepped_timestamps_are_not_drops_a_gap_is(rig):
     device.step_timestamps(200.0)                        # a clock step
     _read(camera, 10)
     device.drop_frames(3)                                # a real gap
-    frames = _read(camera, 20)
+    frames = read_past_gap(camera)
     extra = camera.describe().extra
     assert extra["frame_counter_metadata"] is True
     assert camera.stats.dropped == 3 == extra["dropped_by_number"]

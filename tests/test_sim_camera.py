@@ -13,6 +13,7 @@ from mock.catalog import load_catalog
 from mock.sim_camera import SimCameraDirect, make_sim_camera
 from mock.simclock import SimClock
 from mock.world import World
+from tests.frame_reading import read_past_gap
 
 
 @pytest.fixture
@@ -42,8 +43,7 @@ def test_direct_camera_serves_the_same_stream(world_clock):
         info = cam.describe()
         assert "direct" in info.mode and info.extra["backend"] == "direct"
         cam.drop_frames(2)
-        more = [cam.read(1.0) for _ in range(4)]
-        both = frames + more
+        both = read_past_gap(cam, before=frames)
         assert sorted(b.seq - a.seq for a, b in zip(both, both[1:]))[-2:] == [1, 3]
         assert cam.stats.dropped == 2
         cam.disconnect()
