@@ -114,7 +114,7 @@ def test_slow_frames_with_contiguous_numbers_are_not_drops(rig):
     device.slow_frames(3)                                 # 10 Hz, consecutive frame numbers: nothing was lost
     frames = [camera.read(1.0)]
     slow = 0
-    while slow < 5 and len(frames) < 200:                 # frames rendered before the change may be buffered
+    while slow < 5 and len(frames) < 600:                 # the driver may buffer 256 frames from before the change
         frames.append(camera.read(1.0))
         slow += frames[-1].t_device_ms - frames[-2].t_device_ms > 90.0
     assert slow == 5
