@@ -38,10 +38,12 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
 import shutil
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from itertools import combinations
 from pathlib import Path
@@ -62,7 +64,6 @@ from rig.learning.gelsight_flow import FLOW_SOURCE
 from rig.learning.pair_bags import BAG_PREFIX, NESTED_BAG, bag_fold, choose_epoch, nested_bag, pair_plan
 from rig.learning.train import TrainConfig, train
 from rig.learning.window_bank import WindowBank, predict
-from rig.learning.worker_pool import run_side_by_side
 from rig.models.checkpoint import load_checkpoint
 
 SEQ_LEN = 8        # the paper's window for this data (21 frames per grasp -> 14 windows)
@@ -365,10 +366,16 @@ class Experiment:
             return
         global _WORKER
         _WORKER = self
+        pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork"), initializer=_one_thread)
         try:
-            # Interrupted, the workers are terminated at once: each run in flight resumes from its last.pt.
-            run_side_by_side(jobs, _worker_do, self._log_done, n, initializer=_one_thread)
+            futures = {pool.submit(_worker_do, job): job for job in jobs}
+            for done in as_completed(futures):
+                self._log_done(futures[done], done.result())
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)   # the runs in flight keep their last.pt
+            raise
         finally:
+            pool.shutdown(wait=True)
             _WORKER = None
 
     # -- all ----------------------------------------------------------------------------------------------
