@@ -52,7 +52,7 @@ class XArmLink:
         self.command_timeout_s = float(command_timeout_s)
         self._api = api
         # api=None: we build the real XArmAPI (probe its address first, bound every call on a worker thread);
-        # an api passed in is the in-process simulator, called directly (connect() still bounded).
+        # an api passed in is the in-process simulator, called directly (it answers at once).
         self._owns_sdk = api is None
         self._serial = ""
         self._type_code = ""
@@ -88,19 +88,26 @@ class XArmLink:
             deadline = time.monotonic() + self.command_timeout_s
             if outer is not None:
                 deadline = min(deadline, outer)
-        if not self._owns_sdk and what != "connect":
-            # The in-process simulator (mock.sim_xarm) answers at once and never blocks: called directly (a
-            # hand-off to a worker costs two thread switches, and the simulated physics holds the GIL).
-            return fn(*args, **kwargs)
+        if not self._owns_sdk:
+            # The in-process simulator (mock.sim_xarm) answers at once and never blocks: called directly. A
+            # worker thread would only add a wait for the interpreter lock, which the simulated physics holds
+            # most of the time: in the suite a connect sent through one has waited past its 5 s budget.
+            try:
+                return fn(*args, **kwargs)
+            except Exception as exc:
+                raise self._sdk_raised(what, exc) from exc
         job = self._calls.submit(fn, args, kwargs)
         if not job.done.wait(max(deadline - time.monotonic(), 0.0)):
             exc = self.no_reply(what)
             exc.pending = job.done              # set once the abandoned SDK call has returned
             raise exc
         if job.error is not None:
-            raise ArmError(f"xArm {what}: the SDK raised {type(job.error).__name__}: {job.error}") \
-                from job.error
+            raise self._sdk_raised(what, job.error) from job.error
         return job.result
+
+    @staticmethod
+    def _sdk_raised(what: str, error: BaseException) -> ArmError:
+        return ArmError(f"xArm {what}: the SDK raised {type(error).__name__}: {error}")
 
     # ------------------------------------------------------------------------------------ connection
     @property

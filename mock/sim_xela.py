@@ -189,6 +189,7 @@ class SimXela:
                 prob = self._drop_prob
             drops = self._rng.random(N_TAXELS) < prob if prob > 0 else None
             ids = self.layout.ids(sensor)
+            rows = counts.tolist()          # Python ints: packing numpy scalars one by one costs 5x more
             for k in range(N_TAXELS):
                 if k == 8 and errors:
                     # injected bus errors arrive mid-reading, between taxel frames 7 and 8 (before the drop check:
@@ -198,7 +199,7 @@ class SimXela:
                     self.frames_dropped += 1
                     continue
                 self.bus.send(can.Message(timestamp=t + k * FRAME_S, arbitration_id=ids[k], is_extended_id=False,
-                                          dlc=8, data=self.layout.encode_payload(counts[k])))
+                                          dlc=8, data=self.layout.encode_payload(rows[k])))
                 self.frames_sent += 1
             self.readings_sent += 1
             if self._t_first_sent is None:

@@ -21,7 +21,8 @@ What the controller does is the simulated controller of mock.sim_xarm.SimXArmAPI
 world's trapezoid plants), so a motion through the network takes the time it takes on the simulated rig.
 
 Fault modes, for the tests of a driver that must never hang: `silence(commands=..., reports=...)` (requests
-read but never answered; the report stream stops while its socket stays open), `slow_replies(seconds)`,
+read but never answered; the report stream stops while its socket stays open), `silence_after(answers)`
+(silent from the next request but `answers`), `slow_replies(seconds)`,
 `inject_error(code, after_s)` (collision 31, joint limit 23, gripper link 19...), `inject_warning(code)`,
 `inject_gripper_error(code)`, and `after(seconds, action)` to time any of them mid-motion. Only loopback
 addresses are served.
@@ -102,6 +103,7 @@ class XArmController:
         self._lock = threading.Lock()
         self._silent_commands = False
         self._silent_reports = False
+        self._answers_left: int | None = None     # silence_after: requests still to answer
         self._reply_delay_s = 0.0
         self._listeners: list[socket.socket] = []
         self._conns: list[socket.socket] = []
@@ -184,6 +186,12 @@ class XArmController:
         with self._lock:
             self._silent_commands, self._silent_reports = bool(commands), bool(reports)
 
+    def silence_after(self, answers: int) -> None:
+        """Answer `answers` more requests, then answer none (reports go on): a controller that hangs after its
+        first exchanges, e.g. after our driver's one-request probe, so that only the SDK's connect meets it."""
+        with self._lock:
+            self._answers_left = max(0, int(answers))
+
     def slow_replies(self, seconds: float) -> None:
         """Answer every request `seconds` late."""
         self._reply_delay_s = max(0.0, float(seconds))
@@ -241,6 +249,10 @@ class XArmController:
                 if prot_id == 1:           # the SDK's heartbeat: nothing to answer
                     continue
                 self.requests.append(register)
+                with self._lock:
+                    if self._answers_left is not None:
+                        self._silent_commands = self._silent_commands or self._answers_left == 0
+                        self._answers_left = None if self._answers_left == 0 else self._answers_left - 1
                 if self._silent_commands:
                     continue
                 if self._reply_delay_s:

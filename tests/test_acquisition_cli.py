@@ -23,21 +23,15 @@ def rig(*args) -> int:
 
 
 def calibrated(data, catalog, name):
-    # This is the suite's first test: in a fresh clone its process compiles and imports everything beside the
-    # running physics, and the simulated XArmAPI's connect (in-process, no network) once overran the default
-    # 5 s budget there ("unreachable (no answer)", 2026-12-22). The budget is the driver's, not what is tested.
-    config = data / "cold_start.toml"
-    data.mkdir(parents=True, exist_ok=True)
-    config.write_text('[arm]\nip = "127.0.0.1"\nconnect_timeout_s = 30.0\n')
     assert rig("calibrate-critical-width", "--mock", "--sim-speed", "max", "--quiet", "--objects", catalog,
-               "--object", name, "--data", data, "--config", config) == 0
+               "--object", name, "--data", data) == 0
     import tomllib
     return tomllib.loads((data / "objects.toml").read_text())[name]
 
 
-# Two of the four unseen objects in make test (light and slippery, the two ends of the friction budget); the
-# heavy and the soft one run in make test-extended (about 30 s each).
-@pytest.mark.parametrize("name", ["light_box", "slippery_ball",
+# One of the four unseen objects in make test (the light one); the slippery, the heavy and the soft one run in
+# make test-extended (30-50 s each on a 2-core Zen 1).
+@pytest.mark.parametrize("name", ["light_box", pytest.param("slippery_ball", marks=pytest.mark.extended),
                                   pytest.param("heavy_jar", marks=pytest.mark.extended),
                                   pytest.param("soft_toy", marks=pytest.mark.extended)])
 def test_calibration_finds_the_analytic_critical_opening(tmp_path, acceptance_catalog, name):

@@ -127,16 +127,25 @@ def test_slow_frames_with_contiguous_numbers_are_not_drops(rig):
 
 
 def test_buffer_overflow_drops_oldest(rig):
-    camera, _ = rig(buffer_frames=4)
+    camera, device = rig(buffer_frames=4)
     camera.start()
     camera.read(1.0)
     deadline = time.monotonic() + 10.0
     while camera.stats.received < 12 and time.monotonic() < deadline:   # nobody reads our buffer meanwhile
         time.sleep(0.01)
     assert camera.stats.overflowed >= 7
+    # Hold the world still: at unlimited speed the camera would otherwise render (and our buffer drop) frames
+    # between the reads below. Then wait until the reader has moved everything librealsense still held.
+    device.clock.stop()
+    received, settled_at = camera.stats.received, time.monotonic()
+    while time.monotonic() - settled_at < 0.3:
+        time.sleep(0.02)
+        if camera.stats.received != received:
+            received, settled_at = camera.stats.received, time.monotonic()
     newest = _read(camera, 4)
     assert [f.seq for f in newest] == list(range(newest[0].seq, newest[0].seq + 4))
     assert newest[0].seq >= 9
+    assert camera.stats.overflowed == camera.stats.received - 1 - 4     # all but the first read and the 4 kept
 
 
 def test_no_camera_raises_nodevice_within_2_s():

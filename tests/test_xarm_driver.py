@@ -134,26 +134,6 @@ def test_unreachable_simulated_arm_fails_fast_with_no_device():
         r.close()
 
 
-def test_connect_that_hangs_is_bounded_by_connect_timeout():
-    class HangingAPI(SimXArmAPI):
-        release = threading.Event()
-
-        def connect(self, port=None, baudrate=None, timeout=None, axis=None, **kwargs):
-            self.release.wait(10)
-
-    r = Rig()
-    try:
-        r.arm = make_arm("127.0.0.1", api=HangingAPI(r.world, r.clock, do_not_open=True), clock=r.clock,
-                         connect_timeout_s=0.5)
-        t0 = time.monotonic()
-        with pytest.raises(NoDevice, match="no answer"):
-            r.arm.connect()
-        assert 0.45 <= time.monotonic() - t0 < 1.5
-    finally:
-        HangingAPI.release.set()
-        r.close()
-
-
 def test_real_sdk_against_nothing_fails_fast_quietly_and_restores_socket_timeout():
     """The real XArmAPI through our driver, in a fresh process (so the SDK import itself is covered)."""
     script = r"""

@@ -123,6 +123,19 @@ def test_a_silent_controller_fails_connect_within_its_bound_and_leaves_no_thread
         b.close()
 
 
+def test_a_controller_that_hangs_after_our_probe_fails_the_sdk_connect_within_its_bound():
+    """Our probe's version request is answered; the SDK's own connect exchanges are not."""
+    b = Bench()
+    try:
+        b.ctl.silence_after(1)
+        exc, elapsed = timed(b.arm.connect)
+        assert isinstance(exc, NoDevice) and "no answer" in str(exc) and "docs/HARDWARE.md" in str(exc)
+        assert len(b.ctl.requests) > 1                   # the SDK's connect asked, after our probe
+        report("connect, controller hangs after the probe", elapsed, 1.0)
+    finally:
+        b.close()
+
+
 def test_nothing_listening_fails_connect_at_once():
     b = Bench(start_controller=False)
     try:

@@ -74,8 +74,8 @@ def acquisition_handler(args) -> int:
     return 0
 
 
-def register_bench(sub) -> None:
-    p = sub.add_parser("acquisition", help="simulated collection wall time and recorder CPU share")
+def add_bench_arguments(p) -> None:
+    """The options of `rig bench acquisition` (rig/commands/bench.py builds its parser when it runs)."""
     p.add_argument("--object", default="tennis_ball")
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--scratch", default=None, help="folder for the benchmark's data (default: a temp folder)")

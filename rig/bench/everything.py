@@ -33,8 +33,8 @@ def all_handler(args) -> int:
     return 0
 
 
-def register_bench(sub) -> None:
-    p = sub.add_parser("all", help="acquisition, learning, export and monitor benchmarks in turn")
+def add_bench_arguments(p) -> None:
+    """The options of `rig bench all` (rig/commands/bench.py builds its parser when it runs)."""
     p.add_argument("--seconds", type=float, default=10.0, help="monitor benchmark seconds per configuration")
     p.add_argument("--no-doc", action="store_true")
     p.set_defaults(handler=all_handler)

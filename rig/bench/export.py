@@ -134,8 +134,8 @@ def export_handler(args) -> int:
     return 0
 
 
-def register_bench(sub) -> None:
-    p = sub.add_parser("export", help="LeRobot and MCAP export time, size and memory on a 24-trial collection")
+def add_bench_arguments(p) -> None:
+    """The options of `rig bench export` (rig/commands/bench.py builds its parser when it runs)."""
     p.add_argument("--data", default=None, help="export the first --trials trials of this DATA (default: "
                                                 "calibrate and collect --object on the simulated rig first)")
     p.add_argument("--trials", type=int, default=24)

@@ -122,8 +122,8 @@ def _handler(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
-def register_bench(sub) -> None:
-    p = sub.add_parser("kill-resume", help="kill -9 a simulated collection at random moments, then resume it")
+def add_bench_arguments(p) -> None:
+    """The options of `rig bench kill-resume` (rig/commands/bench.py builds its parser when it runs)."""
     p.add_argument("--object", default="tea_box")
     p.add_argument("--trials", type=int, default=30)
     p.add_argument("--moments", type=int, default=10)

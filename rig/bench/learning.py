@@ -113,8 +113,8 @@ def learning_handler(args) -> int:
     return 0
 
 
-def register_bench(sub) -> None:
-    p = sub.add_parser("learning", help="epoch time with and without the feature cache")
+def add_bench_arguments(p) -> None:
+    """The options of `rig bench learning` (rig/commands/bench.py builds its parser when it runs)."""
     p.add_argument("--dataset", required=True)
     p.add_argument("--backbone", default="resnet18")
     p.add_argument("--backbone-weights", default="random")

@@ -357,9 +357,8 @@ def _bf16() -> str:
     return "yes" if bf16_native() else "no (bf16 would be emulated: not used)"
 
 
-def register_bench(sub) -> None:
-    """`rig bench monitor` (rig/commands/bench.py collects these)."""
-    p = sub.add_parser("monitor", help="live monitor latency / rate for ResNet18 and ResNet34, fp32 and fastest")
+def add_bench_arguments(p) -> None:
+    """The options of `rig bench monitor` (rig/commands/bench.py builds its parser when it runs)."""
     p.add_argument("--seconds", type=float, default=10.0, help="seconds of recording per configuration")
     p.add_argument("--model", default=None, metavar="RUN",
                    help="a trained run folder (default: randomly initialised models, timings only)")
