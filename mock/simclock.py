@@ -9,6 +9,13 @@ simulated seconds. When one falls more than its `max_lead_s` behind (the clock's
 simulated time waits for it instead of running on: a slow machine makes the run take longer but never changes
 the data, so recordings look the same at any speed.
 
+The loop gives the interpreter lock away after every event (`time.sleep(0)`). Without that, a thread that waits
+on anything (a file read, an import, a log line, a lock) waits for the lock again for up to the interpreter's
+switch interval (5 ms) per wait while the loop runs flat out, and at unlimited speed it always does: building
+the simulated rig took 16-35 s instead of 3.5 s (the likely cause of an in-process arm connect that overran
+its 5 s budget).
+Yielding changes only wall time, never simulated time or the data.
+
 Every blocking call here is bounded: if simulated time stops advancing (scheduler stopped or wedged) for
 `stall_timeout_s` of wall time, `sleep` raises `SimStalled` rather than hanging the caller.
 """
@@ -185,6 +192,7 @@ class SimClock:
                         task.t_next += task.period
                         heapq.heappush(self._heap, task)
                     self._cond.notify_all()
+                time.sleep(0)       # hand the interpreter lock over: see the module docstring
         except BaseException as exc:   # surfaced to every sleeper as SimStalled
             self._error = exc
             with self._cond:

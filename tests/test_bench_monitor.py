@@ -13,7 +13,8 @@ def test_bench_monitor_measures_both_modes_and_rewrites_only_its_own_section(tmp
     doc.write_text(f"# Benchmarks\n\n<!-- other -->\nkept\n<!-- /other -->\n\n{SECTION_START}\nstale\n{SECTION_END}\n")
     out = io.StringIO()
     rows = run_bench(seconds=1.0, threads=1, backbones=("resnet18",), image_sizes=("64x48",), doc=doc, out=out,
-                     isolations=("thread",), engines=("torch",), floor_seconds=0.2, engine_reps=3)
+                     isolations=("thread",), engines=("torch",), floor_seconds=0.2, engine_reps=3,
+                     gemm_sizes=(256,))
     assert [(r.backbone, r.image_size, r.mode) for r in rows] == [("resnet18", "64x48", "fp32"),
                                                                   ("resnet18", "64x48", "fastest")]
     for r in rows:

@@ -42,7 +42,7 @@ from protocols.hooks import Hooks, combine
 from protocols.trial_files import read_trial
 from rig.bench.doc import DOC_PATH, cpu_model, write_section
 from rig.bench.engines import ENGINES, format_engine_table, measure_engines, winners
-from rig.bench.machine_floor import backbone_gflop, gemm_rate, load_average
+from rig.bench.machine_floor import GEMM_SIZES, backbone_gflop, gemm_rate, load_average
 from rig.build import build_rig
 from rig.config import load_config
 from rig.errors import UserError
@@ -232,10 +232,9 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
               config: str | None = None, backbones=BENCH_BACKBONES, modes=BENCH_MODES, doc: Path | None = DOC_PATH,
               out=None, isolations=("process",), object_name: str | None = None,
               image_sizes=BENCH_IMAGE_SIZES, engines=ENGINES, floor_seconds: float = 3.0,
-              engine_reps: int = 15, device: str = "cpu") -> list[BenchRow]:
-
-
-
+              engine_reps: int = 15, device: str = "cpu", gemm_sizes=GEMM_SIZES) -> list[BenchRow]:
+    """The rows of `rig bench monitor`. floor_seconds, engine_reps and gemm_sizes size the machine's floor and
+    the engine table: the CLI keeps their defaults, the suite's end-to-end test makes them small."""
     out = out or sys.stdout
     # The same threads for every row: a fastest-mode monitor in this process leaves torch at 1 thread.
     monitor_threads = int(threads or torch.get_num_threads())
@@ -257,7 +256,7 @@ def run_bench(seconds: float = 10.0, model: str | None = None, threads: int | No
     agreement = {}
     load_before = load_average()
     print("bench monitor: the machine's fp32 GEMM rate ...", file=out, flush=True)
-    rates = {t: gemm_rate(t, floor_seconds) for t in sorted({1, monitor_threads, os.cpu_count() or 1})}
+    rates = {t: gemm_rate(t, floor_seconds, gemm_sizes) for t in sorted({1, monitor_threads, os.cpu_count() or 1})}
     gflop = {bb: backbone_gflop(p.backbone, *_input_size(p)) for bb, p in parts_by_config.items()
              if p.backbone is not None}
     scratch = Path(tempfile.mkdtemp(prefix="rig-bench-monitor-"))
