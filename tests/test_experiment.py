@@ -247,6 +247,30 @@ def test_rerun_skips_finished_folds_and_redoes_only_the_missing_one(finished, da
         assert (a["row"], a["fold_accuracy"], a["val_accuracy"]) == (b["row"], b["fold_accuracy"], b["val_accuracy"])
 
 
+def test_a_fold_run_that_is_a_pair_run_is_read_off_it_not_trained_again(data, tmp_path):
+    """With bag:ROW among the rows, ROW's fold (test t, validation v) is the pair run that holds out {t, v}: the
+    same training. Its fold results equal those of ROW trained fold by fold, and nothing is trained for them."""
+    row, folder = "cnn-lstm/both", "cnn-lstm_both"
+    run_experiment(_cfg(data, tmp_path / "folds", rows=[row], epochs=3), backbone=TinyBackbone(), **TINY)
+    log = []
+    run_experiment(_cfg(data, tmp_path / "both", rows=["bag:" + row, row], epochs=3), backbone=TinyBackbone(),
+                   log=log.append, **TINY)
+    for fold in fold_plan(list(OBJECTS)):
+        trained = json.loads((tmp_path / "folds" / "runs" / folder / fold["test"] / "result.json").read_text())
+        run = tmp_path / "both" / "runs" / folder / fold["test"]
+        derived = json.loads((run / "result.json").read_text())
+        assert sorted(p.name for p in run.iterdir()) == ["result.json"]          # no training of its own
+        assert derived["from_pair_run"] == "+".join(sorted((fold["test"], fold["val"])))
+        for key in ("test", "val", "train", "best_epoch", "val_acc", "val_loss", "test_loss", "metrics",
+                    "val_windows"):
+            assert derived[key] == trained[key], (fold["test"], key)
+        for key in ("trial", "start", "y_true", "y_pred", "log_odds"):
+            assert derived["windows"][key] == trained["windows"][key], (fold["test"], key)
+        # p_stable: the sigmoid of the rounded log-odds, within one unit of the 5th decimal
+        assert derived["windows"]["p_stable"] == pytest.approx(trained["windows"]["p_stable"], abs=1.5e-5)
+    assert sum(f"{row} fold " in line and "pair run" in line for line in log) == len(OBJECTS)
+
+
 def test_other_settings_into_the_same_folder_are_refused(finished, data):
     out = finished[0]
     with pytest.raises(UserError, match="other settings .*epochs"):

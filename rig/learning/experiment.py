@@ -17,7 +17,9 @@ temporal heads.
 OUT/experiment.json                  settings (a rerun with other settings is refused; rows may be added)
 OUT/cache/<key>/                     the shared feature caches (rig.learning.features)
 OUT/folds/<test object>/             that fold's dataset manifest (rig.learning.datasets, cache_root = OUT)
-OUT/runs/<row>/<test>/               one run (rig.learning.train) + result.json (its validation and test predictions)
+OUT/runs/<row>/<test>/               one run (rig.learning.train) + result.json (its validation and test predictions);
+                                     for a row that also has pair runs, result.json only: the fold (test t,
+                                     validation v) is the pair run of {t, v}, the same training, read off it
 OUT/pair-folds/<a>+<b>/              the dataset manifest of a pair run (objects a and b held out)
 OUT/pairs/<row>/<a>+<b>/             one pair run + result.json (its predictions on a and on b after every
                                      epoch; held_out_by_epoch.json holds them while it trains)
@@ -61,7 +63,8 @@ from rig.learning.experiment_rows import (LATE_GAINS, OPTIONS, SELECTED, BagRow,
                                           pair_configs, parse_row, select_by_validation, trained_rows)
 from rig.learning.features import FeatureCache, default_preprocess, flow_cache, window_needs
 from rig.learning.gelsight_flow import FLOW_SOURCE
-from rig.learning.pair_bags import BAG_PREFIX, NESTED_BAG, bag_fold, choose_epoch, nested_bag, pair_plan
+from rig.learning.pair_bags import (BAG_PREFIX, NESTED_BAG, bag_fold, choose_epoch, fold_from_pair_run, nested_bag,
+                                     pair_key, pair_plan)
 from rig.learning.train import TrainConfig, train
 from rig.learning.window_bank import WindowBank, predict
 from rig.models.checkpoint import load_checkpoint
@@ -337,6 +340,18 @@ class Experiment:
                 "key": key, "held_out": pair["held_out"], "train": pair["train"], "epoch": self.cfg.epochs,
                 "windows": windows}
 
+    def _fold_from_pair(self, row: TrainedRow, fold: dict) -> None:
+        """Write the fold run of a row that has pair runs from the pair run holding out the fold's test and
+        validation objects: the same training, not repeated (rig.learning.pair_bags.fold_from_pair_run)."""
+        pair = self.pair_dir(row, pair_key(fold["test"], fold["val"]))
+        result = fold_from_pair_run(json.loads((pair / RESULT).read_text()),
+                                    json.loads((pair / EPOCH_RECORD).read_text()), fold)
+        result.update(seconds=0.0, cpu_seconds=0.0)
+        run = self.run_dir(row, fold["test"])
+        run.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(run / RESULT, result)
+        self._log_done(("fold", row, fold["test"]), result)
+
     def _do(self, job: tuple) -> dict:
         """Run one missing run (in this process or a worker), time it, write its result.json."""
         kind, row, key = job
@@ -349,8 +364,9 @@ class Experiment:
     def _log_done(self, job: tuple, r: dict) -> None:
         kind, row, key = job
         if kind == "fold":
+            source = f"pair run {r['from_pair_run']}" if "from_pair_run" in r else f"{r['seconds']:.0f} s"
             self.log(f"{row.name} fold {key}: test accuracy {100 * r['metrics']['accuracy']:.1f} % (best epoch "
-                     f"{r['best_epoch']}, val {100 * r['val_acc']:.1f} %, {r['seconds']:.0f} s)")
+                     f"{r['best_epoch']}, val {100 * r['val_acc']:.1f} %, {source})")
         else:
             self.log(f"{row.name} pair {key}: last epoch, accuracy "
                      + ", ".join(f"{o} {100 * w['accuracy']:.1f} %" for o, w in r["windows"].items())
@@ -415,9 +431,12 @@ class Experiment:
         for job in jobs:
             if self._result_path(job).exists():
                 self.log(f"{job[1].name} {job[0]} {job[2]}: done before, skipped")
-            else:
+            elif job[0] == "pair" or job[1] not in self.paired:
                 missing.append(job)
         self._run_all(missing)
+        for job in jobs:                  # the fold runs that are pair runs already (fold_from_pair_run)
+            if not self._result_path(job).exists():
+                self._fold_from_pair(job[1], self.fold_of[job[2]])
         results = {job: json.loads(self._result_path(job).read_text()) for job in jobs}
         self.timings["runs_cpu_s"] = sum(r.get("cpu_seconds") or 0.0 for r in results.values())
         by_row: dict[str, dict[str, dict]] = {}

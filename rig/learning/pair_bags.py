@@ -48,6 +48,40 @@ def pair_plan(objects: list[str]) -> list[dict]:
             for a, b in combinations(objects, 2)]
 
 
+def fold_from_pair_run(pair_result: dict, record: dict, fold: dict) -> dict:
+    """The fold run (test t, validation v) of a configuration that also has pair runs, read off the pair run
+    that holds out {t, v} instead of being trained again.
+
+    Why it is the same run: both train on the other objects from the same seed, and neither reads its two
+    held-out objects while training, so whichever of the two the pair run calls its test, the weights after
+    each epoch are the same (session 25 compared every field of cnn-mstcn/both's 8 fold runs with their pair
+    runs on the Li data: identical). The epoch is the one train() keeps for a fold run: the best validation
+    accuracy (float32, as train computes it), a tie going to the lower validation loss, then the earlier epoch.
+    `record` is the pair run's per-epoch record (EPOCH_RECORD: log-odds and mean loss of each object); p_stable
+    is the sigmoid of the kept log-odds, as in the bags."""
+    t, v = fold["test"], fold["val"]
+    windows = pair_result["windows"]
+    y_val = np.asarray(windows[v]["y_true"])
+    best_acc, best_loss, best_epoch = -1.0, math.inf, 0
+    for epoch in range(1, len(record) + 1):
+        z = np.asarray(record[str(epoch)][v]["log_odds"])
+        acc = float(np.float32(int(((z > 0) == (y_val == 1)).sum())) / np.float32(len(y_val)))
+        loss = record[str(epoch)][v]["loss"]
+        if acc > best_acc or (acc == best_acc and loss < best_loss):
+            best_acc, best_loss, best_epoch = acc, loss, epoch
+    at = record[str(best_epoch)]
+    z = at[t]["log_odds"]
+    test_w = {"trial": windows[t]["trial"], "start": windows[t]["start"], "y_true": windows[t]["y_true"],
+              "y_pred": [int(x > 0) for x in z], "p_stable": [round(1 / (1 + math.exp(-x)), 5) for x in z],
+              "log_odds": z}
+    return {"row": pair_result["row"], "model": pair_result["model"], "modality": pair_result["modality"],
+            "options": pair_result["options"], "test": t, "val": v, "train": fold["train"],
+            "best_epoch": best_epoch, "val_acc": best_acc, "val_loss": best_loss, "test_loss": at[t]["loss"],
+            "metrics": compute_metrics(test_w["y_true"], test_w["y_pred"]), "windows": test_w,
+            "val_windows": {"y_true": windows[v]["y_true"], "log_odds": at[v]["log_odds"]},
+            "from_pair_run": pair_result["key"]}
+
+
 def log_loss(y: np.ndarray, z: np.ndarray) -> float:
     """Mean binary cross-entropy of labels y (1 = stable) under log-odds z."""
     return float(np.mean(np.logaddexp(0.0, -z) * y + np.logaddexp(0.0, z) * (1 - y)))

@@ -263,7 +263,10 @@ def _loop(cfg, ds, ctx, model, spec, backbone_info, train_bank, val_bank, out, s
     if ctx.world > 1:
         net = nn.parallel.DistributedDataParallel(
             model, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    # foreach: one call per step for all 92 tensors of a cnn-mstcn head instead of a Python loop over them (10.2
+    # -> 6.2 ms per step on a Zen 1 core); the same arithmetic per element, so the same weights bit for bit
+    # (checked on the cnn-mstcn/both head; torch picks it by itself only on CUDA).
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
     if opt_state is not None:
         opt.load_state_dict(opt_state)
     sampler = torch.utils.data.DistributedSampler(range(len(train_bank)), num_replicas=ctx.world,
