@@ -153,3 +153,16 @@ def test_the_cycle_finder_finds_a_planted_cycle():
     graph["rig.monitor.process"] = graph["rig.monitor.process"] | {"rig.monitor.worker"}
     cycle = _cycle(graph)
     assert cycle is not None and cycle[0] == cycle[-1] and "rig.monitor.worker" in cycle
+
+
+def test_the_command_line_is_built_without_torch():
+    """Every `rig` command builds the whole parser first: a benchmark module imported for it (torch, matplotlib)
+    made `rig --help` take 8 s on a 2-core Zen 1. Benchmarks are imported when they run."""
+    import subprocess
+    import sys
+    code = ("import sys; from rig.cli import build_parser; p = build_parser(); "
+            "a = p.parse_args(['bench', 'kill-resume', '--trials', '3']); "
+            "print(sorted(m for m in ('torch', 'matplotlib') if m in sys.modules), a.bench, a.options)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["[]", "kill-resume", "['--trials',", "'3']"]
