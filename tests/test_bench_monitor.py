@@ -5,9 +5,12 @@ import io
 import math
 import os
 
+import pytest
+
 from rig.bench.monitor import SECTION_END, SECTION_START, run_bench
 
 
+@pytest.mark.extended      # 30-35 s on a 2-core Zen 1 (two rows in real time, the replay): make test-extended
 def test_bench_monitor_measures_both_modes_and_rewrites_only_its_own_section(tmp_path):
     doc = tmp_path / "BENCHMARKS.md"
     doc.write_text(f"# Benchmarks\n\n<!-- other -->\nkept\n<!-- /other -->\n\n{SECTION_START}\nstale\n{SECTION_END}\n")
