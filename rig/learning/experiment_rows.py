@@ -37,14 +37,13 @@ made on the fold's VALIDATION object only (the held-out object never influences 
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from rig.errors import UserError
 from rig.learning.evaluate import compute_metrics
-from rig.learning.pair_bags import BAG_PREFIX, log_loss
+from rig.learning.pair_bags import BAG_PREFIX, decisions, log_loss
 from rig.models import ARCHS, MODALITIES
 
 SELECTED = "selected by validation"
@@ -209,13 +208,12 @@ def late_fusion(row: LateRow, tactile: dict, visual: dict) -> dict:
     zt, zv = (np.asarray(p["windows"]["log_odds"]) for p in (tactile, visual))
     z = zt + g * zv
     y_true = tactile["windows"]["y_true"]
-    y_pred = (z > 0).astype(int).tolist()
+    y_pred, p_stable = decisions(z)
     return {"row": row.name, "test": tactile["test"], "val": tactile["val"], "train": tactile["train"],
             "best_epoch": None, "val_acc": val_acc, "val_loss": -neg_loss, "gain": g,
             "metrics": compute_metrics(y_true, y_pred),
             "windows": {"trial": tactile["windows"]["trial"], "start": tactile["windows"]["start"],
-                        "y_true": y_true, "y_pred": y_pred,
-                        "p_stable": [round(float(1 / (1 + math.exp(-v))), 5) for v in z]},
+                        "y_true": y_true, "y_pred": y_pred, "p_stable": p_stable},
             "seconds": 0.0, "cpu_seconds": 0.0}
 
 

@@ -70,16 +70,22 @@ def fold_from_pair_run(pair_result: dict, record: dict, fold: dict) -> dict:
         if acc > best_acc or (acc == best_acc and loss < best_loss):
             best_acc, best_loss, best_epoch = acc, loss, epoch
     at = record[str(best_epoch)]
-    z = at[t]["log_odds"]
+    y_pred, p_stable = decisions(at[t]["log_odds"])
     test_w = {"trial": windows[t]["trial"], "start": windows[t]["start"], "y_true": windows[t]["y_true"],
-              "y_pred": [int(x > 0) for x in z], "p_stable": [round(1 / (1 + math.exp(-x)), 5) for x in z],
-              "log_odds": z}
+              "y_pred": y_pred, "p_stable": p_stable, "log_odds": at[t]["log_odds"]}
     return {"row": pair_result["row"], "model": pair_result["model"], "modality": pair_result["modality"],
             "options": pair_result["options"], "test": t, "val": v, "train": fold["train"],
             "best_epoch": best_epoch, "val_acc": best_acc, "val_loss": best_loss, "test_loss": at[t]["loss"],
             "metrics": compute_metrics(test_w["y_true"], test_w["y_pred"]), "windows": test_w,
             "val_windows": {"y_true": windows[v]["y_true"], "log_odds": at[v]["log_odds"]},
             "from_pair_run": pair_result["key"]}
+
+
+def decisions(z) -> tuple[list[int], list[float]]:
+    """(y_pred, p_stable) of a fold result's windows from their log-odds of stable: stable where z > 0, and
+    p_stable the sigmoid of z to 5 decimals."""
+    z = np.asarray(z, dtype=float)
+    return (z > 0).astype(int).tolist(), [round(float(1 / (1 + math.exp(-v))), 5) for v in z]
 
 
 def log_loss(y: np.ndarray, z: np.ndarray) -> float:
@@ -150,14 +156,13 @@ def bag_fold(name: str, runs: dict[str, dict], test: str, objects: list[str], ep
             raise ValueError(f"bag {name} fold {test}: its pair runs saw different windows of {test}")
     z = np.mean([np.asarray(log_odds_at(w, epoch), dtype=float) for w in windows], axis=0)
     y_true = windows[0]["y_true"]
-    y_pred = (z > 0).astype(int).tolist()
+    y_pred, p_stable = decisions(z)
     inner = inner_score(runs, test, objects, epoch)
     return {"row": name, "test": test, "val": None, "train": sorted(set(objects) - {test}),
             "members": sorted(m["key"] for m in members), "best_epoch": epoch,
             "val_acc": inner["accuracy"], "val_loss": inner["loss"], "metrics": compute_metrics(y_true, y_pred),
             "windows": {"trial": windows[0]["trial"], "start": windows[0]["start"], "y_true": y_true,
-                        "y_pred": y_pred, "log_odds": [round(float(v), 5) for v in z],
-                        "p_stable": [round(float(1 / (1 + math.exp(-v))), 5) for v in z]},
+                        "y_pred": y_pred, "log_odds": [round(float(v), 5) for v in z], "p_stable": p_stable},
             **_cost_share(members)}
 
 
