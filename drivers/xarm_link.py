@@ -90,8 +90,8 @@ class XArmLink:
                 deadline = min(deadline, outer)
         if not self._owns_sdk:
             # The in-process simulator (mock.sim_xarm) answers at once and never blocks: called directly. A
-            # worker thread would only add a wait for the interpreter lock, which the simulated physics holds
-            # most of the time: in the suite a connect sent through one has waited past its 5 s budget.
+            # worker thread would only add thread hand-offs, each a wait for the interpreter lock beside the
+            # running simulation (a connect sent through one once overran its 5 s budget; mock/simclock.py).
             try:
                 return fn(*args, **kwargs)
             except Exception as exc:

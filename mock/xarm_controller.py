@@ -250,9 +250,10 @@ class XArmController:
                     continue
                 self.requests.append(register)
                 with self._lock:
-                    if self._answers_left is not None:
-                        self._silent_commands = self._silent_commands or self._answers_left == 0
-                        self._answers_left = None if self._answers_left == 0 else self._answers_left - 1
+                    if self._answers_left == 0:             # silence_after: the answers are used up
+                        self._silent_commands, self._answers_left = True, None
+                    elif self._answers_left is not None:
+                        self._answers_left -= 1
                 if self._silent_commands:
                     continue
                 if self._reply_delay_s:

@@ -54,8 +54,8 @@ def fold_from_pair_run(pair_result: dict, record: dict, fold: dict) -> dict:
 
     Why it is the same run: both train on the other objects from the same seed, and neither reads its two
     held-out objects while training, so whichever of the two the pair run calls its test, the weights after
-    each epoch are the same (session 25 compared every field of cnn-mstcn/both's 8 fold runs with their pair
-    runs on the Li data: identical). The epoch is the one train() keeps for a fold run: the best validation
+    each epoch are the same (session 25 compared every field of 12 trained fold runs of cnn-mstcn/both and
+    cnn-mstcn/both+k35+rel with their pair runs on the Li data: identical, p_stable within 1e-5). The epoch is the one train() keeps for a fold run: the best validation
     accuracy (float32, as train computes it), a tie going to the lower validation loss, then the earlier epoch.
     `record` is the pair run's per-epoch record (EPOCH_RECORD: log-odds and mean loss of each object); p_stable
     is the sigmoid of the kept log-odds, as in the bags."""
